@@ -1,0 +1,94 @@
+"""The ``beyondsight`` command: thin wrappers over the package's functions (DESIGN.md §5)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+
+from .core.errors import BeyondSightError
+
+
+def _add_simulate(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("simulate", help="simulate scenes into a nuScenes-format data root")
+    p.add_argument("--out", required=True, help="data root to create")
+    p.add_argument("--version", default="v1.0-sim")
+    p.add_argument("--scenes", type=int, default=40)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    p.add_argument("--overwrite", action="store_true", help="replace a non-empty output folder")
+    p.set_defaults(func=_run_simulate)
+
+
+def _run_simulate(args: argparse.Namespace) -> None:
+    from .sim.simulate import simulate
+
+    t0 = time.perf_counter()
+    path = simulate(
+        args.out, args.version, args.scenes, args.seed, args.workers, args.overwrite, progress=True
+    )
+    stats = json.loads((path / "sim_stats.json").read_text())
+    dt = time.perf_counter() - t0
+    print(f"wrote {path} ({args.scenes} scenes, seed {args.seed}) in {dt:.1f} s")
+    print(f"  released annotations            {int(stats['released_annotations']):>8d}")
+    print(f"  released instances              {int(stats['released_instances']):>8d}")
+    print(
+        f"  hidden share of once-seen actors within 50 m  {stats['hidden_fraction_near_seen']:6.1%}  (target 15-40 %)"
+    )
+    print(
+        f"  zero-point share of released boxes            {stats['zero_point_fraction_of_released']:6.1%}  (target 10-30 %)"
+    )
+    print(
+        f"  instances with an interior gap                {stats['instances_with_interior_gap']:6.1%}  (target >= 5 %)"
+    )
+    print(
+        f"  instances ending while still in the scene     {stats['instances_ending_in_scene']:6.1%}  (target >= 20 %)"
+    )
+
+
+def _add_plot_scene(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("plot-scene", help="BEV frames of a scene: map, LiDAR, boxes, hidden truth")
+    p.add_argument("--dataroot", required=True)
+    p.add_argument("--version", required=True)
+    p.add_argument("--scene", required=True, help="scene name, e.g. scene-0000")
+    p.add_argument("--out", required=True, help="PNG to write")
+    p.add_argument("--frames", default=None, help="keyframes a:b[:step] (default: 4 spread over the scene)")
+    p.set_defaults(func=_run_plot_scene)
+
+
+def _run_plot_scene(args: argparse.Namespace) -> None:
+    from .viz.scene import plot_scene
+
+    out = plot_scene(args.dataroot, args.version, args.scene, args.out, args.frames)
+    print(f"wrote {out}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="beyondsight", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    _add_simulate(sub)
+    _add_plot_scene(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point; bad input gives a one-line error and exit code 2."""
+    from .nuscenes.schema import VersionError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        args.func(args)
+    except (BeyondSightError, VersionError) as e:
+        print(f"beyondsight {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"beyondsight {args.command}: interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
