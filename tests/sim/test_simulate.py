@@ -161,9 +161,17 @@ def test_overwrite_replaces_the_output(tmp_path: Path) -> None:
     assert [p.name for p in tmp_path.iterdir()] == ["out"]  # no temp or old folders left behind
 
 
-def test_unwritable_parent_is_refused(tmp_path: Path) -> None:
-    with pytest.raises(SimulationError, match="does not exist"):
-        simulate(tmp_path / "missing" / "out", scenes=1)
+def test_a_file_in_the_way_is_refused(tmp_path: Path) -> None:
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(SimulationError, match="is not a folder"):
+        simulate(tmp_path / "file" / "out", scenes=1)
+
+
+def test_missing_parent_folders_are_created(tmp_path: Path) -> None:
+    out = tmp_path / "a" / "b" / "data"
+    simulate(out, scenes=1, workers=1, config=dataclasses.replace(SMALL, n_keyframes=2))
+    assert (out / "v1.0-sim" / "scene.json").exists()
+    assert sorted(p.name for p in (tmp_path / "a" / "b").iterdir()) == ["data"]
 
 
 def test_interrupted_run_leaves_nothing(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -330,11 +330,13 @@ def _check_args(
         raise SimulationError(f"output {out} exists and is not a folder")
     if out.exists() and any(out.iterdir()) and not overwrite:
         raise SimulationError(f"output folder {out} is not empty (pass --overwrite to replace it)")
-    parent = out.parent if out.parent != Path("") else Path(".")
-    if not parent.exists():
-        raise SimulationError(f"parent folder {parent} of the output does not exist")
-    if not os.access(parent, os.W_OK):
-        raise SimulationError(f"cannot write to {parent}")
+    ancestor = out.absolute().parent
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise SimulationError(f"cannot create {out}: {ancestor} is not a folder")
+    if not os.access(ancestor, os.W_OK):
+        raise SimulationError(f"cannot write to {ancestor}")
 
 
 def _run_scene(args: tuple[int, int, str, SimConfig]) -> SceneResult:
@@ -357,7 +359,8 @@ def simulate(
     out = Path(out)
     _check_args(out, version, scenes, seed, workers, overwrite)
     cfg = config or SimConfig()
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent if str(out.parent) else "."))
+    out.absolute().parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.absolute().parent))
     try:
         (tmp / "samples" / LIDAR_CHANNEL).mkdir(parents=True)
         (tmp / "maps").mkdir()
