@@ -65,11 +65,33 @@ def _run_plot_scene(args: argparse.Namespace) -> None:
     print(f"wrote {out}")
 
 
+def _add_extend(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "extend", help="write VERSION-permanence: zero-point, interpolated, extrapolated boxes"
+    )
+    p.add_argument("--dataroot", required=True)
+    p.add_argument("--version", required=True)
+    p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    p.set_defaults(func=_run_extend)
+
+
+def _run_extend(args: argparse.Namespace) -> None:
+    from .permanence.extend import extend, format_stats
+
+    if args.workers is not None and args.workers <= 0:
+        raise BeyondSightError(f"--workers must be positive, got {args.workers}")
+    out = extend(args.dataroot, args.version, args.workers, progress=True, log=print)
+    stats = json.loads((out / "stats.json").read_text())
+    print(format_stats(stats))
+    print(f"wrote {out} in {stats['seconds']:.1f} s")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="beyondsight", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     _add_simulate(sub)
     _add_plot_scene(sub)
+    _add_extend(sub)
     return parser
 
 

@@ -1,0 +1,327 @@
+"""The permanence extension: a valid version, faithful to its input, correct on edge cases."""
+
+from __future__ import annotations
+
+import importlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from nuscenes.nuscenes import NuScenes
+
+from beyondsight.cli import main
+from beyondsight.core.geometry import yaw_to_quaternion
+from beyondsight.nuscenes.schema import (
+    attribute_table,
+    attribute_token,
+    category_table,
+    category_token,
+    make_token,
+    visibility_table,
+)
+from beyondsight.nuscenes.writer import link_chain, write_version
+from beyondsight.permanence.extend import extend
+from beyondsight.sim.simulate import SimConfig, simulate
+
+ext = importlib.import_module("beyondsight.permanence.extend")
+
+
+# ----------------------------------------------------------------------------------- hand-built data
+
+
+def build_version(root: Path, scenes: dict[str, tuple[int, list[dict]]], version: str = "v1.0-hand") -> Path:
+    """A version from scene name -> (n keyframes, actors); an actor is a dict with ``category``,
+    ``attribute`` and ``states``: {keyframe: (x, y, yaw, num_pts)}."""
+    log = {
+        "token": make_token("log"),
+        "logfile": "hand",
+        "vehicle": "v",
+        "date_captured": "2026-01-01",
+        "location": "x",
+    }
+    sensor = {"token": make_token("sensor"), "channel": "LIDAR_TOP", "modality": "lidar"}
+    calib = {"token": make_token("calib"), "sensor_token": sensor["token"], "translation": [0.0, 0.0, 1.8],
+             "rotation": [1.0, 0.0, 0.0, 0.0], "camera_intrinsic": []}  # fmt: skip
+    (root / "maps").mkdir(parents=True, exist_ok=True)
+    (root / "maps" / "m.png").write_bytes(b"\x89PNG")
+    t = {
+        "category": category_table(), "attribute": attribute_table(), "visibility": visibility_table(),
+        "instance": [], "sensor": [sensor], "calibrated_sensor": [calib], "ego_pose": [], "log": [log],
+        "scene": [], "sample": [], "sample_data": [], "sample_annotation": [],
+        "map": [{"token": make_token("map"), "log_tokens": [log["token"]], "category": "semantic_prior",
+                 "filename": "maps/m.png"}],
+    }  # fmt: skip
+    splits = {"train": [], "val": []}
+    for s, (name, (n, actors)) in enumerate(scenes.items()):
+        splits["train" if s % 2 == 0 else "val"].append(name)
+        samples, sds = [], []
+        for k in range(n):
+            ts = 1_600_000_000_000_000 + s * 10**9 + k * 500_000
+            tok = make_token("sample", name, k)
+            samples.append(
+                {
+                    "token": tok,
+                    "timestamp": ts,
+                    "prev": "",
+                    "next": "",
+                    "scene_token": make_token("scene", name),
+                }
+            )
+            sd = make_token("sd", name, k)
+            t["ego_pose"].append(
+                {"token": sd, "timestamp": ts, "rotation": [1.0, 0, 0, 0], "translation": [0.0, 0, 0]}
+            )
+            sds.append({"token": sd, "sample_token": tok, "ego_pose_token": sd, "calibrated_sensor_token": calib["token"],
+                        "timestamp": ts, "fileformat": "pcd", "is_key_frame": True, "height": 0, "width": 0,
+                        "filename": f"samples/LIDAR_TOP/{name}-{k}.pcd.bin", "prev": "", "next": ""})  # fmt: skip
+        link_chain(samples)
+        link_chain(sds)
+        t["sample"] += samples
+        t["sample_data"] += sds
+        t["scene"].append({"token": make_token("scene", name), "log_token": log["token"], "nbr_samples": n,
+                           "first_sample_token": samples[0]["token"], "last_sample_token": samples[-1]["token"],
+                           "name": name, "description": ""})  # fmt: skip
+        for a, actor in enumerate(actors):
+            it = make_token("instance", name, a)
+            anns = []
+            for k in sorted(actor["states"]):
+                x, y, yaw, pts = actor["states"][k]
+                anns.append({"token": make_token("ann", name, a, k), "sample_token": samples[k]["token"],
+                             "instance_token": it, "visibility_token": "4",
+                             "attribute_tokens": [attribute_token(actor["attribute"])] if actor.get("attribute") else [],
+                             "translation": [x, y, 0.85], "size": [1.9, 4.6, 1.7],
+                             "rotation": yaw_to_quaternion(yaw).tolist(), "prev": "", "next": "",
+                             "num_lidar_pts": pts, "num_radar_pts": 0})  # fmt: skip
+            link_chain(anns)
+            t["sample_annotation"] += anns
+            t["instance"].append({"token": it, "category_token": category_token(actor["category"]),
+                                  "nbr_annotations": len(anns), "first_annotation_token": anns[0]["token"],
+                                  "last_annotation_token": anns[-1]["token"]})  # fmt: skip
+    return write_version(root, version, t, extra={"splits.json": splits})
+
+
+def car(states: dict[int, tuple[float, float, float, int]], attribute: str = "vehicle.moving") -> dict:
+    return {"category": "vehicle.car", "attribute": attribute, "states": states}
+
+
+def moving(frames, v: float = 5.0, pts=lambda k: 10) -> dict[int, tuple[float, float, float, int]]:
+    return {k: (v * 0.5 * k, 0.0, 0.0, pts(k)) for k in frames}
+
+
+def _load(root: Path, version: str) -> NuScenes:
+    return NuScenes(version=version, dataroot=str(root), verbose=False)
+
+
+# ----------------------------------------------------------------------------------------- simulator
+
+
+@pytest.fixture(scope="module")
+def sim_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("perm") / "data"
+    simulate(root, scenes=3, seed=11, workers=1, config=SimConfig(n_keyframes=24))
+    extend(root, "v1.0-sim", workers=1)
+    return root
+
+
+def test_devkit_loads_the_permanence_version(sim_root: Path) -> None:
+    nusc = _load(sim_root, "v1.0-sim-permanence")
+    provs = {a["provenance"] for a in nusc.sample_annotation}
+    assert provs == {"observable", "zero-point", "interpolated", "extrapolated"}
+
+
+def test_chains_are_time_ordered_without_duplicates_and_start_at_the_first_annotation(sim_root: Path) -> None:
+    orig = _load(sim_root, "v1.0-sim")
+    perm = _load(sim_root, "v1.0-sim-permanence")
+    first_time = {i["token"]: orig.get("sample", orig.get("sample_annotation", i["first_annotation_token"])["sample_token"])["timestamp"] for i in orig.instance}  # fmt: skip
+    for inst in perm.instance:
+        tok, seen, times = inst["first_annotation_token"], set(), []
+        while tok:
+            ann = perm.get("sample_annotation", tok)
+            assert ann["sample_token"] not in seen
+            seen.add(ann["sample_token"])
+            times.append(perm.get("sample", ann["sample_token"])["timestamp"])
+            tok = ann["next"]
+        assert times == sorted(times) and len(times) == inst["nbr_annotations"]
+        assert times[0] == first_time[inst["token"]]  # nothing before the first annotation
+
+
+def test_original_records_are_unchanged_but_for_the_added_fields(sim_root: Path) -> None:
+    orig = json.loads((sim_root / "v1.0-sim" / "sample_annotation.json").read_text())
+    perm = {
+        r["token"]: r
+        for r in json.loads((sim_root / "v1.0-sim-permanence" / "sample_annotation.json").read_text())
+    }
+    added = {"provenance", "observable", "unobs_duration", "last_obs_speed", "last_obs_accel"}
+    for r in orig:
+        p = perm[r["token"]]
+        assert set(p) == set(r) | added
+        for k, v in r.items():
+            if k in ("prev", "next"):
+                if p[k] != v:  # relinked only around an inserted box
+                    assert perm[p[k]]["provenance"] in ("interpolated", "extrapolated")
+            else:
+                assert p[k] == v, (r["token"], k)
+    for name in ("sample", "scene", "ego_pose", "sample_data", "category", "log"):
+        a = json.loads((sim_root / "v1.0-sim" / f"{name}.json").read_text())
+        b = json.loads((sim_root / "v1.0-sim-permanence" / f"{name}.json").read_text())
+        assert a == b
+
+
+def test_every_box_has_the_fields_with_consistent_values(sim_root: Path) -> None:
+    anns = json.loads((sim_root / "v1.0-sim-permanence" / "sample_annotation.json").read_text())
+    for a in anns:
+        obs = a["num_lidar_pts"] + a["num_radar_pts"] > 0
+        assert a["observable"] == obs
+        assert (a["provenance"] == "observable") == obs
+        assert a["unobs_duration"] >= 0 and a["last_obs_speed"] >= 0 and a["last_obs_accel"] >= 0
+        if obs:
+            assert a["unobs_duration"] == 0
+        if a["provenance"] in ("interpolated", "extrapolated"):
+            assert 0 < a["unobs_duration"] <= 20.0
+            assert a["num_lidar_pts"] == a["num_radar_pts"] == 0
+
+
+def test_stats_match_the_records(sim_root: Path) -> None:
+    stats = json.loads((sim_root / "v1.0-sim-permanence" / "stats.json").read_text())
+    anns = json.loads((sim_root / "v1.0-sim-permanence" / "sample_annotation.json").read_text())
+    for p, n in stats["boxes"].items():
+        assert n == sum(a["provenance"] == p for a in anns)
+    assert stats["total"] == len(anns)
+    assert "truth" in stats and stats["truth"]["interpolated_n"] > 0
+
+
+def test_rerun_is_safe_and_deterministic(sim_root: Path) -> None:
+    before = {
+        p.name: p.read_bytes()
+        for p in (sim_root / "v1.0-sim-permanence").glob("*.json")
+        if p.name != "stats.json"
+    }
+    extend(sim_root, "v1.0-sim", workers=2)  # reuses the cached prior, parallel this time
+    after = {
+        p.name: p.read_bytes()
+        for p in (sim_root / "v1.0-sim-permanence").glob("*.json")
+        if p.name != "stats.json"
+    }
+    assert before == after
+    assert not [p for p in sim_root.iterdir() if p.name.startswith(".v1.0-sim")]
+
+
+# -------------------------------------------------------------------------------------- edge cases
+
+
+def test_nothing_to_extend_gives_the_input_plus_fields(tmp_path: Path) -> None:
+    actors = [car(moving(range(8))), car({k: (10.0, 5.0, 1.0, 3) for k in range(8)}, "vehicle.parked")]
+    build_version(tmp_path, {"s0": (8, actors), "s1": (8, [car(moving(range(8)))])})
+    out = extend(tmp_path, "v1.0-hand", workers=1)
+    a = json.loads((tmp_path / "v1.0-hand" / "sample_annotation.json").read_text())
+    b = json.loads((out / "sample_annotation.json").read_text())
+    assert len(a) == len(b)
+    for r, p in zip(a, b, strict=True):
+        assert {k: p[k] for k in r} == r
+        assert p["provenance"] == "observable"
+
+
+def test_interior_gap_is_interpolated_on_the_line(tmp_path: Path) -> None:
+    states = moving([0, 1, 2, 3, 7, 8, 9])  # 5 m/s along x, keyframes 4-6 missing
+    build_version(tmp_path, {"s0": (10, [car(states)]), "s1": (4, [])})
+    out = extend(tmp_path, "v1.0-hand", workers=1)
+    anns = json.loads((out / "sample_annotation.json").read_text())
+    interp = sorted((a for a in anns if a["provenance"] == "interpolated"), key=lambda a: a["translation"][0])
+    assert [round(a["translation"][0], 3) for a in interp] == [10.0, 12.5, 15.0]
+    assert all(abs(a["translation"][1]) < 1e-6 for a in interp)
+    assert [a["unobs_duration"] for a in interp] == [0.5, 1.0, 1.5]
+    assert all(abs(a["last_obs_speed"] - 5.0) < 1e-6 for a in interp)
+
+
+def test_terminal_gap_is_extrapolated_for_at_most_six_seconds(tmp_path: Path) -> None:
+    build_version(tmp_path, {"s0": (30, [car(moving(range(4)))]), "s1": (4, [])})
+    out = extend(tmp_path, "v1.0-hand", workers=1)
+    anns = json.loads((out / "sample_annotation.json").read_text())
+    ext_ = [a for a in anns if a["provenance"] == "extrapolated"]
+    assert len(ext_) == 12  # 6 s at 2 Hz, although the scene goes on
+    assert max(a["unobs_duration"] for a in ext_) == 6.0
+    xs = sorted(a["translation"][0] for a in ext_)
+    assert np.allclose(xs, 7.5 + 2.5 * np.arange(1, 13), atol=0.5)  # about constant velocity
+
+
+def test_empty_scene_and_never_observed_actor(tmp_path: Path) -> None:
+    hidden = car({k: (1.0, 1.0, 0.0, 0) for k in (2, 3)}, "vehicle.parked")  # zero-point only
+    build_version(tmp_path, {"empty": (6, []), "hidden": (8, [hidden])})
+    out = extend(tmp_path, "v1.0-hand", workers=1)
+    anns = json.loads((out / "sample_annotation.json").read_text())
+    assert [a["provenance"] for a in anns[:2]] == ["zero-point", "zero-point"]
+    assert all(a["unobs_duration"] == 0.0 for a in anns if a["provenance"] == "zero-point")
+    # a parked car never observed is still carried on through its terminal gap, stationary
+    assert all(a["translation"][:2] == [1.0, 1.0] for a in anns)
+
+
+def test_one_actor_seen_once_while_moving_is_not_extrapolated(tmp_path: Path) -> None:
+    build_version(tmp_path, {"s0": (8, [car({3: (0.0, 0.0, 0.0, 5)})]), "s1": (3, [])})
+    out = extend(tmp_path, "v1.0-hand", workers=1)
+    anns = json.loads((out / "sample_annotation.json").read_text())
+    assert [a["provenance"] for a in anns] == ["observable"]
+
+
+def test_speed_spike_is_not_interpolated(tmp_path: Path) -> None:
+    states = {0: (0.0, 0.0, 0.0, 5), 1: (0.5, 0.0, 0.0, 5), 4: (200.0, 0.0, 0.0, 5), 5: (200.5, 0.0, 0.0, 5)}
+    build_version(tmp_path, {"s0": (6, [car(states)]), "s1": (3, [])})
+    out = extend(tmp_path, "v1.0-hand", workers=1)
+    anns = json.loads((out / "sample_annotation.json").read_text())
+    assert not any(a["provenance"] == "interpolated" for a in anns)
+
+
+# ------------------------------------------------------------------------------------------ bad input
+
+
+def _corrupt(path: Path, fn) -> None:
+    recs = json.loads(path.read_text())
+    fn(recs)
+    path.write_text(json.dumps(recs))
+
+
+@pytest.mark.parametrize(
+    "table, fn, expect",
+    [
+        ("sample_annotation", lambda r: r[1].__setitem__("prev", "f" * 32), "field=prev"),
+        ("sample_annotation", lambda r: r[0].__setitem__("rotation", [1.0, 0.5, 0.0, 0.0]), "field=rotation"),
+        (
+            "sample_annotation",
+            lambda r: r[0]["translation"].__setitem__(0, float("nan")),
+            "field=translation",
+        ),
+    ],
+)
+def test_bad_input_is_a_one_line_error_and_writes_nothing(tmp_path: Path, capsys, table, fn, expect) -> None:
+    build_version(tmp_path, {"s0": (6, [car(moving(range(6)))]), "s1": (3, [])})
+    _corrupt(tmp_path / "v1.0-hand" / f"{table}.json", fn)
+    code = main(["extend", "--dataroot", str(tmp_path), "--version", "v1.0-hand"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and expect in err and "\n" not in err and "sample_annotation" in err
+    assert not (tmp_path / "v1.0-hand-permanence").exists()
+
+
+def test_missing_table_is_a_one_line_error(tmp_path: Path, capsys) -> None:
+    build_version(tmp_path, {"s0": (6, [car(moving(range(6)))]), "s1": (3, [])})
+    (tmp_path / "v1.0-hand" / "instance.json").unlink()
+    assert main(["extend", "--dataroot", str(tmp_path), "--version", "v1.0-hand"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "instance.json" in err and "\n" not in err
+    assert not (tmp_path / "v1.0-hand-permanence").exists()
+
+
+def test_permanence_version_is_not_extended_again(tmp_path: Path) -> None:
+    with pytest.raises(ext.ExtensionError, match="already a permanence version"):
+        extend(tmp_path, "v1.0-hand-permanence")
+
+
+def test_prior_is_trained_once_and_reused(tmp_path: Path) -> None:
+    actors = [car(moving(range(12), v=4.0 + a)) for a in range(6)]
+    build_version(tmp_path, {"s0": (16, actors), "s1": (16, actors[:2])})
+    logs: list[str] = []
+    extend(tmp_path, "v1.0-hand", workers=1, log=logs.append)
+    extend(tmp_path, "v1.0-hand", workers=1, log=logs.append)
+    assert logs[0].startswith("forecasting prior: trained") and logs[1].startswith(
+        "forecasting prior: reused"
+    )
+    assert list((tmp_path / ".beyondsight").glob("forecast-prior-v1.0-hand.npz"))
