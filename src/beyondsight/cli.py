@@ -86,12 +86,97 @@ def _run_extend(args: argparse.Namespace) -> None:
     print(f"wrote {out} in {stats['seconds']:.1f} s")
 
 
+def _write_json(obj: dict, path: str) -> None:
+    import os
+    from pathlib import Path
+
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp")
+    tmp.write_text(json.dumps(obj, indent=1, allow_nan=False))
+    os.replace(tmp, out)
+
+
+def _add_validate(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "validate", help="label-quality study: holdout reconstruction (+ truth in the simulator)"
+    )
+    p.add_argument("--dataroot", required=True)
+    p.add_argument("--version", required=True, help="the original version (VERSION-permanence must exist)")
+    p.add_argument(
+        "--out", default=None, help="JSON to write (default: DATAROOT/VERSION-permanence/label_quality.json)"
+    )
+    p.add_argument("--figures", default=None, help="folder for the occlusion-statistics figure")
+    p.set_defaults(func=_run_validate)
+
+
+def _run_validate(args: argparse.Namespace) -> None:
+    from pathlib import Path
+
+    from .permanence.validate import format_quality, validate
+    from .viz.stats import occlusion_stats
+
+    result = validate(args.dataroot, args.version)
+    print(format_quality(result))
+    out = args.out or str(Path(args.dataroot) / f"{args.version}-permanence" / "label_quality.json")
+    _write_json(_finite(result), out)
+    fig_dir = Path(args.figures) if args.figures else Path(out).parent
+    fig = occlusion_stats(args.dataroot, f"{args.version}-permanence", fig_dir / "occlusion_stats.png")
+    print(f"wrote {out} and {fig}")
+
+
+def _add_fit_tolerance(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("fit-tolerance", help="fit the adaptive matching tolerance (90 % quantile regression)")
+    p.add_argument("--dataroot", required=True)
+    p.add_argument("--version", required=True)
+    p.add_argument("--out", required=True, help="tolerance.json to write")
+    p.add_argument(
+        "--figures", default=None, help="folder for the error-growth figure (default: beside --out)"
+    )
+    p.set_defaults(func=_run_fit_tolerance)
+
+
+def _run_fit_tolerance(args: argparse.Namespace) -> None:
+    from pathlib import Path
+
+    from .permanence.tolerance import fit_tolerance_pairs, format_coefficients, write_tolerance
+    from .permanence.validate import tolerance_pairs
+    from .viz.stats import error_growth
+
+    pairs = tolerance_pairs(args.dataroot, args.version)
+    result = fit_tolerance_pairs(pairs)
+    result["version"] = args.version
+    print(format_coefficients(result))
+    path = write_tolerance(result, args.out)
+    fig_dir = Path(args.figures) if args.figures else path.parent
+    fig = error_growth(
+        pairs.t, pairs.v, pairs.a, pairs.group, pairs.error, result, fig_dir / "error_growth.png"
+    )
+    print(f"wrote {path} and {fig}")
+
+
+def _finite(obj):
+    """NaN and infinities as null, so the JSON is strict."""
+    import math
+
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite(v) for v in obj]
+    return obj
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="beyondsight", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     _add_simulate(sub)
     _add_plot_scene(sub)
     _add_extend(sub)
+    _add_validate(sub)
+    _add_fit_tolerance(sub)
+    __import__("beyondsight.eval.cli", fromlist=["add_eval_commands"]).add_eval_commands(sub)
     return parser
 
 

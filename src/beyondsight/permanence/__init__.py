@@ -1,5 +1,6 @@
 """nuScenes-Permanence: zero-point boxes kept, gaps interpolated and extrapolated, provenance labels."""
 
 from .extend import extend
+from .validate import fit_tolerance, validate
 
-__all__ = ["extend"]
+__all__ = ["extend", "fit_tolerance", "validate"]

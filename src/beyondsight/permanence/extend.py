@@ -69,7 +69,7 @@ class SceneWork:
     map_spec: tuple[str, dict, str] | None  # (dataroot, map record, location)
 
 
-def _heading_from_motion(detection_name: str | None) -> bool:
+def heading_from_motion(detection_name: str | None) -> bool:
     return TOLERANCE_GROUP.get(detection_name or "", "static") == "pedestrian"
 
 
@@ -162,7 +162,7 @@ def _drivable_cached(dataroot: str, map_json: str, location: str) -> DrivableFn 
     return drivable_area(dataroot, json.loads(map_json), location)
 
 
-def _scene_drivable(work: SceneWork) -> DrivableFn | None:
+def scene_drivable(work: SceneWork) -> DrivableFn | None:
     if work.map_spec is None:
         return None
     root, rec, location = work.map_spec
@@ -171,12 +171,12 @@ def _scene_drivable(work: SceneWork) -> DrivableFn | None:
 
 def fill_scene(work: SceneWork, prior: F.ForecastPrior | None) -> dict:
     """Generate the missing states of every track of one scene and the fields of every box."""
-    drivable = _scene_drivable(work)
+    drivable = scene_drivable(work)
     per_track = []
     inter, term = [], []
     for ti, tr in enumerate(work.tracks):
         t = tr.seconds(work.t0_us)  # on the clock of work.times
-        motion = _heading_from_motion(tr.detection_name)
+        motion = heading_from_motion(tr.detection_name)
         xy = tr.translation[:, :2]
         bwd = backward_states(t, xy, tr.yaw, motion)
         fwd = forward_states(t, xy, tr.yaw, motion)
@@ -192,8 +192,8 @@ def fill_scene(work: SceneWork, prior: F.ForecastPrior | None) -> dict:
     if inter:
         q = max(len(g.keyframes) for g in inter)
         names = [work.tracks[g.track].detection_name for g in inter]
-        a = _stack([per_track[g.track][1].take(np.array([g.before])) for g in inter])
-        b = _stack([per_track[g.track][2].take(np.array([g.after])) for g in inter])
+        a = stack_states([per_track[g.track][1].take(np.array([g.before])) for g in inter])
+        b = stack_states([per_track[g.track][2].take(np.array([g.after])) for g in inter])
         ta = np.array([per_track[g.track][0][g.before] for g in inter])
         T = np.array([per_track[g.track][0][g.after] for g in inter]) - ta
         tq = np.zeros((len(inter), q))
@@ -202,7 +202,7 @@ def fill_scene(work: SceneWork, prior: F.ForecastPrior | None) -> dict:
             tq[i, : len(g.times)] = g.times - ta[i]
             tq[i, len(g.times) :] = g.times[-1] - ta[i]
             qmask[i, : len(g.times)] = True
-        motion = np.array([_heading_from_motion(n) for n in names])
+        motion = np.array([heading_from_motion(n) for n in names])
         x, y, yaw, ok, _ = interpolate_gaps(names, a, b, T, tq, qmask, motion, drivable)
         rows = []
         for i, g in enumerate(inter):
@@ -224,7 +224,7 @@ def fill_scene(work: SceneWork, prior: F.ForecastPrior | None) -> dict:
     if term:
         q = max(len(g.keyframes) for g in term)
         names = [work.tracks[g.track].detection_name for g in term]
-        state = _stack([per_track[g.track][1].take(np.array([g.before])) for g in term])
+        state = stack_states([per_track[g.track][1].take(np.array([g.before])) for g in term])
         hist = np.zeros((len(term), F.HISTORY, 2))
         hmask = np.zeros((len(term), F.HISTORY), dtype=bool)
         steps = np.zeros((len(term), q), dtype=int)
@@ -260,7 +260,7 @@ def fill_scene(work: SceneWork, prior: F.ForecastPrior | None) -> dict:
     return _records(work, per_track, gen_parts)
 
 
-def _stack(states: list[KinematicState]) -> KinematicState:
+def stack_states(states: list[KinematicState]) -> KinematicState:
     keys = states[0].__dict__.keys()
     return KinematicState(**{k: np.concatenate([s.__dict__[k] for s in states]) for k in keys})
 
@@ -355,7 +355,7 @@ def _tables_of(nusc) -> dict[str, list[dict]]:
     return out
 
 
-def _scene_works(nusc, tracks: dict[str, list[Track]], dataroot: Path) -> list[SceneWork]:
+def scene_works(nusc, tracks: dict[str, list[Track]], dataroot: Path) -> list[SceneWork]:
     maps_by_log = {}
     for m in nusc.map:
         for lt in m["log_tokens"]:
@@ -437,7 +437,7 @@ def train_prior(works: list[SceneWork], train_scenes: set[str]) -> F.ForecastPri
     return prior
 
 
-def _prior_for(
+def prior_for(
     dataroot: Path, version: str, works: list[SceneWork], train: set[str]
 ) -> tuple[F.ForecastPrior, str]:
     tokens = sorted(t for w in works if w.name in train for tr in w.tracks for t in tr.annotation_tokens)
@@ -476,11 +476,11 @@ def extend(
     validate_tables(tables)
     tracks = load_tracks(nusc)
     _check_values(tracks)
-    works = _scene_works(nusc, tracks, dataroot)
+    works = scene_works(nusc, tracks, dataroot)
     splits = load_splits(dataroot, version)
     train = set(splits.get("train", splits.get("mini_train", [])))
     prior, how = (
-        _prior_for(dataroot, version, works, train) if train else (None, "no training split: kinematics only")
+        prior_for(dataroot, version, works, train) if train else (None, "no training split: kinematics only")
     )
     say(f"forecasting prior: {how}")
 

@@ -297,17 +297,15 @@ def history(
 
     A past state counts when it sits exactly k keyframes before the anchor (annotated, contiguous).
     """
-    n = len(state_idx)
-    pos_of_kf = {int(k): i for i, k in enumerate(keyframes)}
-    hist = np.zeros((n, HISTORY, 2))
-    mask = np.zeros((n, HISTORY), dtype=bool)
-    for r, j in enumerate(state_idx):
-        for k in range(1, HISTORY + 1):
-            i = pos_of_kf.get(int(keyframes[j]) - k)
-            if i is None:
-                break
-            hist[r, k - 1] = xy[i]
-            mask[r, k - 1] = True
+    state_idx = np.asarray(state_idx, dtype=np.int64)
+    keyframes = np.asarray(keyframes, dtype=np.int64)
+    idx_of_kf = np.full(int(keyframes.max()) + 1 if len(keyframes) else 1, -1)
+    idx_of_kf[keyframes] = np.arange(len(keyframes))
+    want = keyframes[state_idx][:, None] - np.arange(1, HISTORY + 1)[None, :]
+    found = np.where(want >= 0, idx_of_kf[np.clip(want, 0, None)], -1)
+    # a history stops at its first missing keyframe
+    mask = np.cumprod(found >= 0, axis=1).astype(bool)
+    hist = np.where(mask[..., None], xy[np.clip(found, 0, None)], 0.0)
     hx, hy = to_agent_frame(anchor, hist[..., 0], hist[..., 1])
     return np.stack([hx, hy], -1), mask
 
