@@ -9,6 +9,7 @@ import time
 from collections.abc import Sequence
 
 from .core.errors import BeyondSightError
+from .eval.cli import add_eval_commands
 
 
 def _add_simulate(sub: argparse._SubParsersAction) -> None:
@@ -176,7 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_extend(sub)
     _add_validate(sub)
     _add_fit_tolerance(sub)
-    __import__("beyondsight.eval.cli", fromlist=["add_eval_commands"]).add_eval_commands(sub)
+    add_eval_commands(sub)
     return parser
 
 

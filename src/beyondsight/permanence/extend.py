@@ -519,7 +519,11 @@ def extend(
         stats["truth"] = truth
     stats["seconds"] = round(time.perf_counter() - t_start, 2)
     stats["prior"] = how
-    out = write_version(dataroot, version + SUFFIX, tables, extra={"stats.json": stats}, overwrite=True)
+    extra: dict[str, object] = {"stats.json": stats}
+    splits_file = dataroot / version / "splits.json"
+    if splits_file.exists():  # the simulator's splits travel with the data (real nuScenes: the devkit's)
+        extra["splits.json"] = json.loads(splits_file.read_text())
+    out = write_version(dataroot, version + SUFFIX, tables, extra=extra, overwrite=True)
     return out
 
 

@@ -1,0 +1,81 @@
+"""The ``export-gt`` and ``evaluate`` subcommands (DESIGN §5), registered by `add_eval_commands`.
+
+Outputs are written atomically (a temporary file in the target folder, then `os.replace`), so an
+interrupted run never leaves a half-written gt.json or metrics.json. Bad input is a
+`BeyondSightError` (the CLI prints one line and exits with code 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from beyondsight.core.errors import BeyondSightError
+
+
+def write_json_atomic(obj: Any, path: str | os.PathLike[str]) -> Path:
+    """Write ``obj`` as JSON to ``path`` via a temporary file in the same folder and `os.replace`."""
+    out = Path(path)
+    out.absolute().parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.tmp-", dir=out.absolute().parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            json.dump(obj, f, allow_nan=False)
+        os.replace(tmp, out)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return out
+
+
+def _run_export_gt(args: argparse.Namespace) -> None:
+    from beyondsight.eval.evaluate import json_safe
+    from beyondsight.eval.export_gt import export_gt
+
+    gt = export_gt(args.dataroot, args.version, args.split)
+    out = write_json_atomic(json_safe(gt), args.out)
+    m = gt["meta"]
+    print(f"wrote {out} ({m['num_samples']} samples, {m['num_boxes']} boxes, split {args.split})")
+
+
+def _run_evaluate(args: argparse.Namespace) -> None:
+    from tqdm import tqdm
+
+    from beyondsight.eval.evaluate import evaluate, format_tables
+    from beyondsight.eval.inputs import EvalInputError
+
+    def progress(it: Any) -> Any:
+        return tqdm(it, desc="evaluate", unit="metric", leave=False, disable=None)
+
+    try:
+        metrics = evaluate(args.gt, args.results, args.tolerance, args.subset, progress=progress)
+    except EvalInputError as e:
+        raise BeyondSightError(str(e)) from None
+    print(format_tables(metrics), end="")
+    out = write_json_atomic(metrics, args.out)
+    print(f"wrote {out}")
+
+
+def add_eval_commands(subparsers: argparse._SubParsersAction) -> None:
+    """Register ``export-gt`` and ``evaluate`` on the ``beyondsight`` parser's subparsers."""
+    p = subparsers.add_parser("export-gt", help="write gt.json from a (permanence) version and a split")
+    p.add_argument("--dataroot", required=True)
+    p.add_argument("--version", required=True)
+    p.add_argument("--split", default="val")
+    p.add_argument("--out", required=True, help="gt.json to write")
+    p.set_defaults(func=_run_export_gt)
+
+    p = subparsers.add_parser("evaluate", help="all metrics of results.json against gt.json")
+    p.add_argument("--gt", required=True, help="gt.json (from export-gt)")
+    p.add_argument("--results", required=True, help="results.json (nuScenes submission format)")
+    p.add_argument("--tolerance", default=None, help="tolerance.json (default: the paper's coefficients)")
+    p.add_argument(
+        "--subset", default=None, choices=["high-occlusion"], help="also plan on this sample subset"
+    )
+    p.add_argument("--out", required=True, help="metrics.json to write")
+    p.set_defaults(func=_run_evaluate)

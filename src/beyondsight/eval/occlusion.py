@@ -1,0 +1,119 @@
+"""Metrics by occlusion duration: mAP, NDS, TPR and FDR of the unobservable GT per bucket of time
+since last observed (paper, supplementary "Occlusion-Duration Analysis").
+
+Buckets. An unobservable GT box (``observable`` false) falls in bucket ``0-2`` when its
+``unobs_duration`` t <= 2 s (t = 0 included: zero-point boxes seen before any observation), ``2-4``
+when 2 < t <= 4 s and ``4-6`` when t > 4 s (the last bucket also holds the rare longer gaps), so the
+buckets partition the unobservable GT (`bucket_of`). Observable boxes are in no bucket.
+
+For bucket b the evaluation is the detection evaluation (`detection.evaluate_subsets`, DESIGN §4)
+with target set G_b = the unobservable boxes of bucket b and ignore set I_b = every other GT box
+(observable or in another bucket), each box with its adaptive tolerance:
+
+* ``mAP``, ``NDS``: as in `detection`, over all predictions.
+* ``TPR`` (the paper's TPR_unobs, the fraction of unobservable actors the model maintains):
+  ``TP_b / |G_b|`` at the 2 m threshold (+ tolerance), counting only *maintained* predictions:
+  ``detection_score >= 0.2`` (the score threshold of the motion protocol) and, when the results
+  carry ``observability_score``, ``observability_score < 0.5`` (the model's claim that the object
+  is unobservable; a prediction without the field counts as maintained). TP_b = maintained
+  predictions matched to a box of G_b; NaN when G_b is empty (after the devkit's range filter).
+* ``FDR`` (the paper's FDR_unobs, the fraction of maintained unobservable predictions that match no
+  valid unobservable actor): ``FP_b / (TP_b + FP_b)`` over the same maintained predictions, where
+  FP_b = those matched neither to G_b nor to I_b (a prediction explained by any other GT box is
+  dropped, not counted); NaN when there is no such prediction. FP_b counts the predictions matching
+  no GT box at all, so it is (nearly) the same in every bucket; TP_b is the bucket's own.
+
+The counts behind TPR and FDR are reported too (``num_gt``, ``num_tp``, ``num_fp``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from collections.abc import Mapping
+from typing import Any, Final
+
+import numpy as np
+import numpy.typing as npt
+
+from beyondsight.eval.detection import SubsetSpec, evaluate_subsets
+from beyondsight.eval.inputs import EvalInputError, GroundTruth, PredBoxes
+from beyondsight.eval.motion import SCORE_THRESHOLD
+from beyondsight.eval.tolerance_rule import box_tolerance
+
+NDArrayFloat = npt.NDArray[np.float64]
+NDArrayInt = npt.NDArray[np.int64]
+
+#: bucket name -> (low, high] in seconds; the first includes 0, the last is open above.
+BUCKETS: Final[dict[str, tuple[float, float]]] = {"0-2": (0.0, 2.0), "2-4": (2.0, 4.0), "4-6": (4.0, np.inf)}
+#: maintained predictions: detection score at least `motion.SCORE_THRESHOLD`, observability score below this.
+OBSERVABILITY_THRESHOLD: Final[float] = 0.5
+
+
+def bucket_of(observable: npt.ArrayLike, unobs_duration: npt.ArrayLike) -> NDArrayInt:
+    """(N,) index into `BUCKETS` of each GT box, -1 for observable boxes."""
+    obs = np.asarray(observable, dtype=bool)
+    t = np.asarray(unobs_duration, dtype=np.float64)
+    highs = np.array([hi for _, hi in BUCKETS.values()][:-1])
+    idx = np.searchsorted(highs, t, side="left")  # t <= 2 -> 0, 2 < t <= 4 -> 1, else 2
+    return np.where(obs, -1, idx).astype(np.int64)
+
+
+def observability_scores(results_raw: Mapping[str, Any], n: int) -> NDArrayFloat:
+    """(P,) ``observability_score`` of every predicted box in file order, NaN where absent."""
+    out = np.full(n, np.nan)
+    i = 0
+    for boxes in results_raw["results"].values():
+        for b in boxes:
+            if "observability_score" in b:
+                out[i] = float(b["observability_score"])
+            i += 1
+    if i != n:
+        raise EvalInputError("results: the predicted boxes differ from the loaded ones")
+    return out
+
+
+def _select(preds: PredBoxes, keep: npt.NDArray[np.bool_]) -> PredBoxes:
+    return dataclasses.replace(
+        preds, **{f.name: getattr(preds, f.name)[keep] for f in dataclasses.fields(preds)}
+    )
+
+
+def _ratio(num: int, den: int) -> float:
+    return num / den if den else float("nan")
+
+
+def evaluate_occlusion(
+    gt: GroundTruth,
+    preds: PredBoxes,
+    results_raw: Mapping[str, Any] | None = None,
+    tolerance: Mapping[str, Any] | str | os.PathLike[str] | None = None,
+) -> dict[str, dict[str, Any]]:
+    """``{bucket: {"mAP", "NDS", "TPR", "FDR", "num_gt", "num_tp", "num_fp"}}`` (module docstring).
+    ``results_raw`` supplies ``observability_score`` (None: every prediction counts as maintained)."""
+    b = gt.boxes
+    bucket = bucket_of(b.observable, b.unobs_duration)
+    tol = box_tolerance(b.detection_class, b.unobs_duration, b.last_obs_speed, b.last_obs_accel, tolerance)
+    specs = {name: SubsetSpec(bucket == i, bucket != i, tol) for i, name in enumerate(BUCKETS)}
+    det = evaluate_subsets(gt, preds, specs)
+    obs_score = (
+        np.full(len(preds), np.nan) if results_raw is None else observability_scores(results_raw, len(preds))
+    )
+    maintained = (preds.score >= SCORE_THRESHOLD) & ~(obs_score >= OBSERVABILITY_THRESHOLD)
+    counts = evaluate_subsets(gt, _select(preds, maintained), specs)
+    out: dict[str, dict[str, Any]] = {}
+    for name in BUCKETS:
+        lc = counts[name]["label_counts"]
+        n_gt = sum(c["num_gt"] for c in lc.values())
+        n_tp = sum(c["num_tp"] for c in lc.values())
+        n_fp = sum(c["num_fp"] for c in lc.values())
+        out[name] = {
+            "mAP": det[name]["mAP"],
+            "NDS": det[name]["NDS"],
+            "TPR": _ratio(n_tp, n_gt),
+            "FDR": _ratio(n_fp, n_tp + n_fp),
+            "num_gt": n_gt,
+            "num_tp": n_tp,
+            "num_fp": n_fp,
+        }
+    return out

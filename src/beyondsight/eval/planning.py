@@ -1,0 +1,284 @@
+"""Open-loop planning metrics: L2 and collision rate at 1 / 2 / 3 s (VAD protocol), and a
+high-occlusion sample subset.
+
+The protocol is VAD's (Jiang et al., "VAD", ICCV 2023) as SparseDrive reports it (Sun et al.,
+"SparseDrive", 2024). A plan is ``results["plans"][sample_token]``: 6 ego-frame positions (x
+forward, y left, metres) at 0.5 .. 3 s; the GT is the sample's ``ego_future`` (same frame) with its
+``ego_future_mask``.
+
+Samples. A sample is evaluated iff its ego future is complete (all 6 steps valid) and the 6 samples
+that follow it in its scene (by timestamp) are in gt.json; others are skipped (VAD's
+``fut_valid_flag``). Every GT sample must have a plan (`EvalInputError` otherwise).
+
+L2. ``d[s, t] = ||plan[s, t] - ego_future[s, t]||``; the value at T in (1, 2, 3) s is the mean over
+samples of the mean of ``d[s, :2T]`` (VAD: the value at t averages the steps up to t), ``avg`` the
+mean of the three.
+
+Collision. At step t the ego box, 4.084 x 1.85 m (`core.constants`) with its length along the
+heading and its centre shifted 0.5 m forward along it, collides when its BEV footprint intersects
+(shapely) that of a GT box of the future frame t: the boxes of the sample t steps later in the
+scene, transformed into the current ego frame (BEV: the ego yaw of the current sample). The
+heading is SparseDrive's `get_yaw`: with ``p_0`` the origin (the ego now) and ``p_1 .. p_6`` the
+trajectory, step t < 6 takes ``atan2(p_{t+1} - p_{t-1})`` (central difference), step 6
+``atan2(p_6 - p_5)``; a trajectory whose end lies less than 0.5 m from its first point is standing
+and heads forward (yaw 0) throughout. As in VAD / SparseDrive, a collision at step t only counts
+when the GT ego trajectory's own box does not collide at that step. The rate at T is the mean over
+steps up to 2T of the per-step fraction of samples that collide. Two columns:
+
+* ``collision_obs``: against observable GT boxes only (the published protocol, which keeps boxes
+  with LiDAR points; here ``observable``);
+* ``collision_all``: against all GT boxes, observable and unobservable (the permanence GT).
+
+High-occlusion subset (`high_occlusion_samples`): samples holding an unobservable *dynamic* actor
+(a box with ``observable`` false, of a non-static class, speed ``|velocity|`` >= 0.5 m/s, or
+``last_obs_speed`` where the velocity is NaN) whose position comes within 12 m of the ego's at the
+same time, for some time 0 .. 4 s: the box's ``translation`` at 0 s, its ``future`` (valid steps) at
+0.5 .. 4 s, against the ``ego_translation`` of the samples 0 .. 8 steps later in the scene. With no
+evaluated sample every metric is NaN (null in metrics.json).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any, Final
+
+import numpy as np
+import numpy.typing as npt
+import shapely
+
+from beyondsight.core.classes import DETECTION_NAMES, TOLERANCE_GROUP
+from beyondsight.core.constants import EGO_HEIGHT, EGO_LENGTH, EGO_WIDTH, KEYFRAME_INTERVAL_S
+from beyondsight.core.geometry import box_corners_bev, quaternion_to_yaw
+from beyondsight.eval.inputs import EvalInputError, GroundTruth
+from beyondsight.eval.motion import gt_futures
+from beyondsight.eval.tracking import Timeline
+
+NDArrayFloat = npt.NDArray[np.float64]
+NDArrayInt = npt.NDArray[np.int64]
+NDArrayBool = npt.NDArray[np.bool_]
+
+#: planning horizon: 6 steps of 0.5 s.
+PLAN_STEPS: Final[int] = 6
+#: reported horizons (s) and their step counts.
+HORIZONS: Final[dict[str, int]] = {"1s": 2, "2s": 4, "3s": 6}
+#: ego box centre offset along the heading (m), SparseDrive.
+EGO_CENTER_OFFSET: Final[float] = 0.5
+#: a trajectory whose end is closer than this to its first point is standing (heading forward), m.
+STANDING_DIST: Final[float] = 0.5
+PLANNING_SUBSETS: Final[tuple[str, ...]] = ("all", "high-occlusion")
+#: high-occlusion subset: actor-ego distance (m), look-ahead (s), minimum speed of a dynamic actor (m/s).
+OCCLUSION_NEAR_DIST: Final[float] = 12.0
+OCCLUSION_HORIZON_S: Final[float] = 4.0
+DYNAMIC_SPEED: Final[float] = 0.5
+
+_STATIC_CLASS = np.array([TOLERANCE_GROUP[n] == "static" for n in DETECTION_NAMES])
+
+
+def has_plans(results_raw: Mapping[str, Any]) -> bool:
+    """Whether results.json carries a top-level ``plans``."""
+    return "plans" in results_raw
+
+
+def _xy_steps(value: Any, where: str, field: str) -> NDArrayFloat:
+    try:
+        arr = np.array([[np.nan if x is None else x for x in p] for p in value], dtype=np.float64)
+    except (TypeError, ValueError):
+        raise EvalInputError(f"{where}: field {field!r}: must be {PLAN_STEPS} [x, y] pairs") from None
+    if arr.shape != (PLAN_STEPS, 2):
+        raise EvalInputError(f"{where}: field {field!r}: must have shape ({PLAN_STEPS}, 2), got {arr.shape}")
+    return arr
+
+
+def load_plans(results_raw: Mapping[str, Any], gt: GroundTruth) -> NDArrayFloat:
+    """(S, 6, 2) plans in the order of ``gt.sample_tokens``; `EvalInputError` for a missing sample,
+    a wrong shape or a non-finite value."""
+    plans = results_raw["plans"]
+    if not isinstance(plans, Mapping):
+        raise EvalInputError("results: field 'plans': must be an object keyed by sample token")
+    out = np.zeros((len(gt.sample_tokens), PLAN_STEPS, 2))
+    for s, tok in enumerate(gt.sample_tokens):
+        if tok not in plans:
+            raise EvalInputError(f"results: sample {tok!r}: field 'plans': missing")
+        out[s] = _xy_steps(plans[tok], f"results: sample {tok!r}", "plans")
+        if not np.isfinite(out[s]).all():
+            raise EvalInputError(f"results: sample {tok!r}: field 'plans': NaN or infinite value")
+    extra = [t for t in plans if t not in gt.sample_index]
+    if extra:
+        raise EvalInputError(f"results: sample {extra[0]!r}: field 'plans': not a sample of the ground truth")
+    return out
+
+
+def load_ego_future(
+    gt_raw: Mapping[str, Any], gt: GroundTruth
+) -> tuple[NDArrayFloat, NDArrayBool, NDArrayFloat]:
+    """``ego_future`` (S, 6, 2), its validity (S, 6) (``ego_future_mask`` and finite), and the ego
+    yaw (S,) from ``ego_rotation``."""
+    samples = gt_raw["samples"]
+    n = len(gt.sample_tokens)
+    fut = np.zeros((n, PLAN_STEPS, 2))
+    mask = np.zeros((n, PLAN_STEPS), dtype=bool)
+    rot = np.zeros((n, 4))
+    for s, tok in enumerate(gt.sample_tokens):
+        rec = samples[tok]
+        where = f"gt: sample {tok!r}"
+        if "ego_future" not in rec:
+            raise EvalInputError(f"{where}: field 'ego_future': missing (needed for planning)")
+        fut[s] = _xy_steps(rec["ego_future"], where, "ego_future")
+        m = np.array(rec.get("ego_future_mask", [True] * PLAN_STEPS), dtype=bool)
+        if m.shape != (PLAN_STEPS,):
+            raise EvalInputError(f"{where}: field 'ego_future_mask': must have shape ({PLAN_STEPS},)")
+        mask[s] = m & np.isfinite(fut[s]).all(axis=1)
+        try:
+            rot[s] = np.asarray(rec["ego_rotation"], dtype=np.float64)
+        except (KeyError, TypeError, ValueError):
+            raise EvalInputError(f"{where}: field 'ego_rotation': must be 4 numbers [w, x, y, z]") from None
+        if not np.isfinite(rot[s]).all() or not (rot[s] @ rot[s] > 0):
+            raise EvalInputError(f"{where}: field 'ego_rotation': not a rotation: {rot[s].tolist()}")
+    return fut, mask, quaternion_to_yaw(rot)
+
+
+def ego_boxes(traj: NDArrayFloat) -> NDArrayFloat:
+    """Ego boxes (..., 6, 7) ``(x, y, z, w, l, h, yaw)`` along trajectories (..., 6, 2) (see the
+    module docstring: SparseDrive's central-difference heading, centre 0.5 m ahead)."""
+    cat = np.concatenate([np.zeros_like(traj[..., :1, :]), traj], axis=-2)  # p_0 .. p_6
+    yaw = np.zeros(traj.shape[:-1])
+    d = cat[..., 2:, :] - cat[..., :-2, :]
+    yaw[..., :-1] = np.arctan2(d[..., 1], d[..., 0])
+    yaw[..., -1] = np.arctan2(cat[..., -1, 1] - cat[..., -2, 1], cat[..., -1, 0] - cat[..., -2, 0])
+    span = traj[..., -1, :] - traj[..., 0, :]
+    standing = np.hypot(span[..., 0], span[..., 1]) < STANDING_DIST
+    yaw = np.where(standing[..., None], 0.0, yaw)
+    cx = traj[..., 0] + EGO_CENTER_OFFSET * np.cos(yaw)
+    cy = traj[..., 1] + EGO_CENTER_OFFSET * np.sin(yaw)
+    const = np.ones_like(yaw)
+    return np.stack(
+        [cx, cy, 0 * const, EGO_WIDTH * const, EGO_LENGTH * const, EGO_HEIGHT * const, yaw], axis=-1
+    )
+
+
+def _future_box_pairs(gt: GroundTruth, timeline: Timeline, samples: NDArrayInt) -> tuple[NDArrayInt, ...]:
+    """All (sample, step, box) with the box in the frame ``step + 1`` later than the sample."""
+    b = gt.boxes
+    order = np.argsort(b.sample, kind="stable")
+    bs = b.sample[order]
+    ps, pt, pb = [], [], []
+    for k in range(PLAN_STEPS):
+        later = timeline.later(k + 1)[samples]
+        lo = np.searchsorted(bs, later, side="left")
+        hi = np.searchsorted(bs, later, side="right")
+        n = hi - lo
+        rep = np.repeat(np.arange(len(samples)), n)
+        within = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
+        ps.append(samples[rep])
+        pt.append(np.full(len(rep), k, dtype=np.int64))
+        pb.append(order[np.repeat(lo, n) + within])
+    return np.concatenate(ps), np.concatenate(pt), np.concatenate(pb)
+
+
+def collisions(
+    gt: GroundTruth,
+    timeline: Timeline,
+    ego_yaw: NDArrayFloat,
+    samples: NDArrayInt,
+    traj: NDArrayFloat,
+) -> tuple[NDArrayBool, NDArrayBool]:
+    """(len(samples), 6) collisions of the ego box along ``traj`` (len(samples), 6, 2) with the
+    observable GT boxes and with all GT boxes of each future frame."""
+    b = gt.boxes
+    coll_obs = np.zeros((len(samples), PLAN_STEPS), dtype=bool)
+    coll_all = np.zeros_like(coll_obs)
+    if len(samples) == 0:
+        return coll_obs, coll_all
+    ps, pt, pb = _future_box_pairs(gt, timeline, samples)
+    local = np.empty(len(gt.sample_tokens), dtype=np.int64)
+    local[samples] = np.arange(len(samples))
+    ls = local[ps]
+    c, s = np.cos(ego_yaw[ps]), np.sin(ego_yaw[ps])
+    d = b.translation[pb, :2] - gt.ego_translation[ps, :2]
+    box = np.zeros((len(pb), 7))
+    box[:, 0] = c * d[:, 0] + s * d[:, 1]
+    box[:, 1] = -s * d[:, 0] + c * d[:, 1]
+    box[:, 3:6] = b.size[pb]
+    box[:, 6] = b.yaw[pb] - ego_yaw[ps]
+    ego = ego_boxes(traj)[ls, pt]
+    reach = 0.5 * np.hypot(box[:, 3], box[:, 4]) + 0.5 * np.hypot(EGO_WIDTH, EGO_LENGTH)
+    near = np.hypot(box[:, 0] - ego[:, 0], box[:, 1] - ego[:, 1]) <= reach
+    hit = np.zeros(len(pb), dtype=bool)
+    if near.any():
+        hit[near] = shapely.intersects(
+            shapely.polygons(box_corners_bev(ego[near])), shapely.polygons(box_corners_bev(box[near]))
+        )
+    np.logical_or.at(coll_all, (ls[hit], pt[hit]), True)
+    obs = hit & b.observable[pb]
+    np.logical_or.at(coll_obs, (ls[obs], pt[obs]), True)
+    return coll_obs, coll_all
+
+
+def high_occlusion_samples(gt: GroundTruth, gt_raw: Mapping[str, Any], timeline: Timeline) -> NDArrayBool:
+    """(S,) samples of the high-occlusion subset (see the module docstring)."""
+    b = gt.boxes
+    speed = np.hypot(b.velocity[:, 0], b.velocity[:, 1])
+    speed = np.where(np.isfinite(speed), speed, np.abs(b.last_obs_speed))
+    cand = np.flatnonzero(~b.observable & ~_STATIC_CLASS[b.detection_class] & (speed >= DYNAMIC_SPEED))
+    out = np.zeros(len(gt.sample_tokens), dtype=bool)
+    if cand.size == 0:
+        return out
+    future, valid = gt_futures(gt_raw, gt)
+    s = b.sample[cand]
+    near = np.zeros(len(cand), dtype=bool)
+    for k in range(round(OCCLUSION_HORIZON_S / KEYFRAME_INTERVAL_S) + 1):
+        later = timeline.later(k)[s]
+        if k == 0:
+            pos, ok = b.translation[cand, :2], np.ones(len(cand), dtype=bool)
+        else:
+            pos, ok = future[cand, k - 1], valid[cand, k - 1]
+        ok = ok & (later >= 0)
+        ego = gt.ego_translation[np.maximum(later, 0), :2]
+        near |= ok & (np.hypot(pos[:, 0] - ego[:, 0], pos[:, 1] - ego[:, 1]) < OCCLUSION_NEAR_DIST)
+    out[s[near]] = True
+    return out
+
+
+def _cumulative(per_step: NDArrayFloat) -> dict[str, float]:
+    """VAD convention: the value at T is the mean of the per-step values up to step 2T; plus avg."""
+    out = {h: float(np.mean(per_step[:k])) for h, k in HORIZONS.items()}
+    out["avg"] = float(np.mean([out[h] for h in HORIZONS]))
+    return out
+
+
+def evaluate_planning(
+    gt: GroundTruth,
+    gt_raw: Mapping[str, Any],
+    results_raw: Mapping[str, Any],
+    timeline: Timeline,
+    subsets: tuple[str, ...] = ("all",),
+) -> dict[str, dict[str, Any]]:
+    """Planning metrics ``{subset: {"num_samples", "L2": {"1s", "2s", "3s", "avg"} (m),
+    "collision_obs": {...}, "collision_all": {...}} (fractions of samples)}``; subsets from
+    `PLANNING_SUBSETS`."""
+    unknown = [s for s in subsets if s not in PLANNING_SUBSETS]
+    if unknown:
+        raise ValueError(f"unknown planning subset {unknown[0]!r}; known: {', '.join(PLANNING_SUBSETS)}")
+    plans = load_plans(results_raw, gt)
+    fut, mask, ego_yaw = load_ego_future(gt_raw, gt)
+    complete = mask.all(axis=1)
+    for k in range(1, PLAN_STEPS + 1):
+        complete &= timeline.later(k) >= 0
+    out: dict[str, dict[str, Any]] = {}
+    for name in subsets:
+        sel = complete if name == "all" else complete & high_occlusion_samples(gt, gt_raw, timeline)
+        idx = np.flatnonzero(sel)
+        if len(idx) == 0:
+            nan = {h: np.nan for h in (*HORIZONS, "avg")}
+            out[name] = {"num_samples": 0, "L2": nan, "collision_obs": dict(nan), "collision_all": dict(nan)}
+            continue
+        l2 = np.hypot(*(plans[idx] - fut[idx]).transpose(2, 0, 1))  # (n, 6)
+        p_obs, p_all = collisions(gt, timeline, ego_yaw, idx, plans[idx])
+        g_obs, g_all = collisions(gt, timeline, ego_yaw, idx, fut[idx])
+        out[name] = {
+            "num_samples": len(idx),
+            "L2": _cumulative(l2.mean(axis=0)),
+            "collision_obs": _cumulative((p_obs & ~g_obs).mean(axis=0)),
+            "collision_all": _cumulative((p_all & ~g_all).mean(axis=0)),
+        }
+    return out
