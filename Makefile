@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 WORK ?= work
 STAMP := $(VENV)/.installed
 
-.PHONY: venv demo test lint bench clean
+.PHONY: venv demo demo-quick test lint bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -18,8 +18,10 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/beyondsight simulate --out $(WORK)/data --overwrite
-	$(BIN)/beyondsight plot-scene --dataroot $(WORK)/data --version v1.0-sim --scene scene-0000 --out $(WORK)/scene-0000.png
+	$(BIN)/beyondsight demo --work-dir $(WORK)
+
+demo-quick: $(STAMP)
+	$(BIN)/beyondsight demo --quick --work-dir $(WORK)-quick
 
 test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks
@@ -28,6 +30,12 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_simulate.py
+	$(BIN)/python benchmarks/bench_sensors.py
+	$(BIN)/python benchmarks/bench_detection.py
+	$(BIN)/python benchmarks/bench_extend.py
+	$(BIN)/python benchmarks/bench_tolerance.py
+	$(BIN)/python benchmarks/bench_eval.py
+	$(BIN)/python benchmarks/bench_model.py
 
 clean:
 	rm -rf $(WORK) .pytest_cache

@@ -169,6 +169,96 @@ def _finite(obj):
     return obj
 
 
+def _add_train(sub: argparse._SubParsersAction) -> None:
+    from .train.loop import ABLATIONS
+
+    p = sub.add_parser("train", help="two-stage training of BeyondSight or an ablation (torchrun for DDP)")
+    p.add_argument("--config", default="sim-small", help="model preset (sim-small | nuscenes-r50)")
+    p.add_argument("--ablation", default="beyondsight", choices=sorted(ABLATIONS))
+    p.add_argument("--dataroot", required=True)
+    p.add_argument("--version", required=True)
+    p.add_argument("--work-dir", required=True)
+    p.add_argument("--split", default="train")
+    p.add_argument("--batch-size", type=int, default=2)
+    p.add_argument("--stage1-epochs", type=float, default=6.0)
+    p.add_argument("--stage2-epochs", type=float, default=2.0)
+    p.add_argument("--max-steps", type=int, default=None, help="cap each stage (smoke runs)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="auto")
+    p.add_argument("--resume", action="store_true", help="continue from WORK_DIR/checkpoint.pt")
+    p.add_argument("--model-override", action="append", default=[], metavar="KEY=JSON",
+                   help="override a ModelConfig field, e.g. ffn_ratio=2 (repeatable)")  # fmt: skip
+    p.set_defaults(func=_run_train)
+
+
+def _run_train(args: argparse.Namespace) -> None:
+    from .train.loop import TrainConfig, train
+
+    cfg = TrainConfig(
+        preset=args.config, ablation=args.ablation, split=args.split, batch_size=args.batch_size,
+        stage1_epochs=args.stage1_epochs, stage2_epochs=args.stage2_epochs, max_steps=args.max_steps,
+        seed=args.seed, device=args.device, model_overrides=_overrides(args.model_override),
+    )  # fmt: skip
+    out = train(args.dataroot, args.version, args.work_dir, cfg, resume=args.resume, progress=True, log=print)
+    print(f"wrote {out}")
+
+
+def _overrides(items: list[str]) -> dict:
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise BeyondSightError(f"--model-override wants KEY=JSON, got {item!r}")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            raise BeyondSightError(f"--model-override {key}: {value!r} is not JSON") from None
+    return out
+
+
+def _add_predict(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("predict", help="streaming inference of a checkpoint -> results.json")
+    p.add_argument("--checkpoint", required=True)
+    p.add_argument("--dataroot", required=True)
+    p.add_argument("--version", required=True)
+    p.add_argument("--split", default="val")
+    p.add_argument("--out", required=True)
+    p.add_argument("--batch-size", type=int, default=4)
+    p.add_argument("--device", default="cpu")
+    p.set_defaults(func=_run_predict)
+
+
+def _run_predict(args: argparse.Namespace) -> None:
+    from .train.predict import predict, write_results
+
+    res = predict(
+        args.checkpoint, args.dataroot, args.version, args.split, args.batch_size, args.device, progress=True
+    )
+    print(f"wrote {write_results(res, args.out)} ({len(res['results'])} samples)")
+
+
+def _add_demo(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="the whole chain on the simulator, with a report")
+    p.add_argument("--work-dir", required=True)
+    p.add_argument("--quick", action="store_true", help="a small configuration (minutes)")
+    p.add_argument(
+        "--retrain", action="store_true", help="train the models even if checkpoints are committed"
+    )
+    p.add_argument("--ablations", default="", help="comma-separated extra ablation rows to train")
+    p.set_defaults(func=_run_demo)
+
+
+def _run_demo(args: argparse.Namespace) -> None:
+    from dataclasses import replace
+
+    from .demo import DemoConfig, demo
+
+    cfg = DemoConfig.quick() if args.quick else DemoConfig()
+    if args.ablations:
+        cfg = replace(cfg, ablations=tuple(a for a in args.ablations.split(",") if a))
+    demo(args.work_dir, cfg, retrain=args.retrain)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="beyondsight", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -177,6 +267,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_extend(sub)
     _add_validate(sub)
     _add_fit_tolerance(sub)
+    _add_train(sub)
+    _add_predict(sub)
+    _add_demo(sub)
     add_eval_commands(sub)
     return parser
 

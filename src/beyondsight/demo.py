@@ -1,0 +1,187 @@
+"""The end-to-end demo: the paper's comparison, reproduced on the embedded simulator.
+
+simulate -> extend -> validate -> fit-tolerance -> train (SparseDrive baseline on standard
+annotations, the baseline on permanence annotations, BeyondSight on permanence annotations) ->
+predict -> export-gt -> evaluate -> ``WORK/report.html``. Each model's evaluation is kept at
+``WORK/<name>/metrics.json``. Every step is skipped when its output already exists (a re-run
+resumes), except that ``retrain`` forces the three trainings.
+
+Training the three models on 2 CPU cores takes longer than the demo's budget allows at full
+length, so unless ``retrain`` is given the demo starts from the checkpoints committed under
+``checkpoints/`` (made by this project's own ``beyondsight train``; commands and seeds in
+``checkpoints/README.md``) when they exist for the demo's data, and trains otherwise. The report
+says which was used.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field, replace
+from multiprocessing import get_context
+from pathlib import Path
+
+MODELS = (
+    ("baseline-standard", "baseline", "v1.0-sim"),
+    ("baseline-permanence", "baseline", "v1.0-sim-permanence"),
+    ("beyondsight", "beyondsight", "v1.0-sim-permanence"),
+)
+CHECKPOINTS = Path(__file__).resolve().parents[2] / "checkpoints"
+DEMO_OVERRIDES = {"ffn_ratio": 2, "num_motion_blocks": 1}
+
+
+def _train_job(args: tuple) -> str:
+    """One training in a worker process (spawned: a clean torch runtime per job)."""
+    from .train.loop import train
+
+    data, version, out_dir, tc = args
+    return str(train(data, version, out_dir, tc))
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """Sizes of one demo run (the default, ``quick`` and the tiny CI configuration)."""
+
+    scenes: int = 40
+    n_keyframes: int = 40
+    seed: int = 0
+    stage1_epochs: float = 1.5
+    stage2_epochs: float = 0.5
+    max_steps: int | None = None
+    batch_size: int = 2
+    ablations: tuple[str, ...] = ()
+    #: sim-small with a narrower FFN and one motion block: 4.2 M parameters, an 8.4 MB fp16 checkpoint
+    model_overrides: dict = field(default_factory=lambda: dict(DEMO_OVERRIDES))
+    #: trainings run side by side (one thread each; the machine has 2 cores)
+    parallel: int = 3
+
+    @classmethod
+    def quick(cls) -> DemoConfig:
+        return cls(scenes=8, n_keyframes=20, stage1_epochs=1.0, stage2_epochs=0.5, max_steps=60)
+
+
+def demo(
+    work_dir: str | os.PathLike[str], cfg: DemoConfig | None = None, retrain: bool = False, log=print
+) -> Path:
+    """Run the whole chain into ``work_dir``; returns the report path."""
+    from .eval.evaluate import evaluate
+    from .eval.export_gt import export_gt
+    from .permanence.extend import extend, format_stats
+    from .permanence.tolerance import fit_tolerance_pairs, format_coefficients, write_tolerance
+    from .permanence.validate import format_quality, tolerance_pairs, validate
+    from .sim.simulate import SimConfig, simulate
+    from .train.loop import TrainConfig
+    from .train.predict import predict, write_results
+    from .viz.report import write_report
+    from .viz.scene import plot_scene
+    from .viz.stats import error_growth, occlusion_stats
+
+    cfg = cfg or DemoConfig()
+    work = Path(work_dir)
+    work.mkdir(parents=True, exist_ok=True)
+    data = work / "data"
+    timings: dict[str, float] = {}
+    t_all = time.perf_counter()
+
+    def timed(name, fn):
+        t0 = time.perf_counter()
+        out = fn()
+        timings[name] = time.perf_counter() - t0
+        log(f"[demo] {name}: {timings[name]:.1f} s")
+        return out
+
+    if not (data / "v1.0-sim" / "sim_stats.json").exists():
+        sim_cfg = replace(SimConfig(), n_keyframes=cfg.n_keyframes)
+        timed(
+            "simulate",
+            lambda: simulate(data, scenes=cfg.scenes, seed=cfg.seed, config=sim_cfg, overwrite=True),
+        )
+    if not (data / "v1.0-sim-permanence" / "stats.json").exists():
+        timed("extend", lambda: extend(data, "v1.0-sim"))
+    perm_stats = json.loads((data / "v1.0-sim-permanence" / "stats.json").read_text())
+    log(format_stats(perm_stats))
+    quality = timed("validate", lambda: validate(data, "v1.0-sim"))
+    log(format_quality(quality))
+    pairs = timed("fit-tolerance pairs", lambda: tolerance_pairs(data, "v1.0-sim"))
+    tol = timed("fit-tolerance", lambda: fit_tolerance_pairs(pairs))
+    write_tolerance(tol, work / "tolerance.json")
+    figs = work / "figures"
+    figs.mkdir(exist_ok=True)
+    error_growth(pairs.t, pairs.v, pairs.a, pairs.group, pairs.error, tol, figs / "error_growth.png")
+    log(format_coefficients(tol))
+    gt = timed("export-gt", lambda: export_gt(data, "v1.0-sim-permanence", "val"))
+
+    runs = list(MODELS) + [(f"ablation-{a}", a, "v1.0-sim-permanence") for a in cfg.ablations]
+    sources: dict[str, str] = {}
+    jobs = []
+    for name, ablation, version in runs:
+        out_dir = work / name
+        ckpt = out_dir / "model.pt"
+        committed = CHECKPOINTS / name / "model.pt"
+        if ckpt.exists():
+            sources[name] = "trained earlier in this work dir"
+        elif committed.exists() and not retrain and _matches(committed, cfg):
+            out_dir.mkdir(parents=True, exist_ok=True)
+            shutil.copy(committed, ckpt)
+            sources[name] = f"committed checkpoint {committed.relative_to(CHECKPOINTS.parent)}"
+        else:
+            tc = TrainConfig(ablation=ablation, stage1_epochs=cfg.stage1_epochs, stage2_epochs=cfg.stage2_epochs,
+                             max_steps=cfg.max_steps, batch_size=cfg.batch_size, seed=cfg.seed,
+                             model_overrides=dict(cfg.model_overrides))  # fmt: skip
+            jobs.append((str(data), version, str(out_dir), tc))
+            sources[name] = "trained in this run"
+    if jobs:
+
+        def run_jobs():
+            if cfg.parallel > 1 and len(jobs) > 1:
+                with ProcessPoolExecutor(
+                    min(cfg.parallel, len(jobs)), mp_context=get_context("spawn")
+                ) as pool:
+                    return list(pool.map(_train_job, jobs))
+            return [_train_job(j) for j in jobs]
+
+        timed(f"train {len(jobs)} models", run_jobs)
+    metrics: dict[str, dict] = {}
+    for name, _ablation, _version in runs:
+        out_dir = work / name
+        res_path = out_dir / "results.json"
+        if not res_path.exists():
+            res = timed(
+                f"predict {name}",
+                lambda out_dir=out_dir: predict(out_dir / "model.pt", data, "v1.0-sim-permanence", "val"),
+            )
+            write_results(res, res_path)
+        results = json.loads(res_path.read_text())
+        m = timed(f"evaluate {name}", lambda results=results: evaluate(gt, results, tolerance=tol))
+        (out_dir / "metrics.json").write_text(json.dumps(m, indent=1))
+        metrics[name] = m
+
+    occlusion_stats(data, "v1.0-sim-permanence", figs / "occlusion_stats.png")
+    val_scene = json.loads((data / "v1.0-sim" / "splits.json").read_text())["val"][0]
+    plot_scene(
+        data,
+        "v1.0-sim-permanence",
+        val_scene,
+        figs / "scene.png",
+        frames=f"0:{cfg.n_keyframes}:{max(cfg.n_keyframes // 4, 1)}",
+    )
+    timings["total"] = time.perf_counter() - t_all
+    report = write_report(work, perm_stats, quality, tol, metrics, sources, timings, gt)
+    log(f"[demo] report: {report} ({timings['total'] / 60:.1f} min)")
+    return report
+
+
+def _matches(checkpoint: Path, cfg: DemoConfig) -> bool:
+    """A committed checkpoint is used only for the data it was trained on (seed and scene count)."""
+    meta = checkpoint.with_name("meta.json")
+    if not meta.exists():
+        return False
+    m = json.loads(meta.read_text())
+    return (
+        m.get("scenes") == cfg.scenes
+        and m.get("seed") == cfg.seed
+        and m.get("n_keyframes") == cfg.n_keyframes
+    )

@@ -1,0 +1,214 @@
+"""Model configuration as data: frozen dataclasses and the two presets.
+
+Why dataclasses and not mmcv dict configs (SparseDrive's `projects/configs/*.py`): the fields are typed,
+documented in one place and checked when built, and a preset is a plain function of its overrides.
+
+Presets
+-------
+``sim-small``
+    The simulator has no cameras, so the input is a LiDAR BEV raster (128 x 128 cells over
+    x, y in [-51.2, 51.2] m, z in [-3, 5] m); embed 128, 4 heads, 300 anchors, 3 decoder layers,
+    200 temporal instances: sized to train on 2 CPU cores.
+``nuscenes-r50``
+    The paper's sizes (supplementary "Additional Implementation Details", SparseDrive-small stage 2):
+    6 cameras at 704 x 256, ResNet-50 + FPN (strides 4/8/16/32, 256 channels), embed 256, 8 heads,
+    900 anchors, 6 decoder layers, 600 temporal instances, confidence decay 0.6, 13 keypoints
+    (7 fixed + 6 learned, as SparseDrive's code; the paper's text says 12).
+
+Ablation switches (paper Table "Ablation study"): ``temporal_prior``, ``posterior_fusion``,
+``unobs_supervision``, ``observability_head``. All off is the SparseDrive baseline. Posterior fusion
+needs the temporal prior (it fuses the prior with the observation) and the observability head lives
+in the fusion decoder, so those combinations are rejected when the config is built.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from beyondsight.core.classes import DETECTION_NAMES
+
+
+@dataclass(frozen=True)
+class BEVConfig:
+    """LiDAR pillar raster and its small CNN (input of ``sim-small``)."""
+
+    #: (x_min, y_min, z_min, x_max, y_max, z_max), metres in the ego frame.
+    point_cloud_range: tuple[float, float, float, float, float, float] = (-51.2, -51.2, -3.0, 51.2, 51.2, 5.0)
+    #: raster cells (rows along y, columns along x).
+    grid: tuple[int, int] = (128, 128)
+    #: channels of the CNN stages; stage i has stride 2**i relative to the raster.
+    channels: tuple[int, ...] = (32, 64, 128)
+    #: convolutions per stage.
+    blocks: int = 2
+    #: divides the intensity column (the simulator and nuScenes use a 0-255 scale).
+    intensity_scale: float = 255.0
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """Multi-view camera input (input of ``nuscenes-r50``)."""
+
+    num_cams: int = 6
+    #: (H, W) of the network input.
+    image_size: tuple[int, int] = (256, 704)
+    backbone: Literal["resnet50"] = "resnet50"
+    fpn_channels: int = 256
+    strides: tuple[int, ...] = (4, 8, 16, 32)
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """Loss weights (SparseDrive stage 2; paper supplementary)."""
+
+    cls_weight: float = 2.0
+    focal_alpha: float = 0.25
+    focal_gamma: float = 2.0
+    box_weight: float = 0.25
+    #: weights of the 10 supervised box state dims (x, y, z, log w, log l, log h, sin, cos, vx, vy).
+    box_dim_weights: tuple[float, ...] = (2.0, 2.0, 2.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
+    #: Hungarian cost: cls weight and L1 weight with its own per-dim weights (yaw, velocity ignored).
+    match_cls_weight: float = 2.0
+    match_box_weight: float = 0.25
+    match_dim_weights: tuple[float, ...] = (2.0, 2.0, 2.0, 0.5, 0.5, 0.5, 0.0, 0.0, 0.0, 0.0)
+    centerness_weight: float = 1.0
+    yawness_weight: float = 1.0
+    obs_weight: float = 1.0  # lambda_obs
+    motion_cls_weight: float = 0.2
+    motion_reg_weight: float = 0.2
+    plan_cls_weight: float = 0.5
+    plan_reg_weight: float = 1.0
+    ego_status_weight: float = 1.0
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Everything that shapes a BeyondSight / SparseDrive model."""
+
+    name: str = "sim-small"
+    input: Literal["lidar", "camera"] = "lidar"
+    bev: BEVConfig | None = field(default_factory=BEVConfig)
+    camera: CameraConfig | None = None
+    num_classes: int = len(DETECTION_NAMES)
+    embed_dims: int = 128
+    num_heads: int = 4
+    ffn_ratio: int = 4
+    dropout: float = 0.0
+    # --- detection (Sparse4D / SparseDrive) ---
+    num_anchors: int = 300
+    num_decoder_layers: int = 3
+    num_temp_instances: int = 200
+    confidence_decay: float = 0.6
+    max_time_interval: float = 2.0
+    num_fixed_keypoints: int = 7
+    num_learned_keypoints: int = 6
+    num_groups: int = 4
+    #: detections kept by `decode` (SparseDrive: 300).
+    num_decode: int = 100
+    #: a slot gets a new track id once its confidence reaches this (SparseDrive: 0.2).
+    tracking_threshold: float = 0.2
+    # --- BeyondSight decoders (kept lightweight: < 5 % parameters in nuscenes-r50) ---
+    prior_layers: int = 1
+    prior_ffn_dims: int = 128
+    fusion_ffn_dims: int = 128
+    # --- motion and planning ---
+    fut_ts: int = 12
+    fut_mode: int = 6
+    ego_fut_ts: int = 6
+    ego_fut_mode: int = 6
+    num_commands: int = 3
+    queue_length: int = 4
+    num_motion_blocks: int = 3
+    num_det_keys: int = 50
+    #: collision-aware rescoring: agents above this score take part.
+    collision_score_threshold: float = 0.3
+    # --- ablation switches ---
+    temporal_prior: bool = True
+    posterior_fusion: bool = True
+    unobs_supervision: bool = True
+    observability_head: bool = True
+    loss: LossConfig = field(default_factory=LossConfig)
+
+    def __post_init__(self) -> None:
+        if self.input == "lidar" and self.bev is None:
+            raise ValueError("input 'lidar' needs a BEVConfig")
+        if self.input == "camera" and self.camera is None:
+            raise ValueError("input 'camera' needs a CameraConfig")
+        if self.posterior_fusion and not self.temporal_prior:
+            raise ValueError("posterior_fusion fuses the temporal prior: it needs temporal_prior=True")
+        if self.observability_head and not self.posterior_fusion:
+            raise ValueError(
+                "the observability head is part of the fusion decoder: needs posterior_fusion=True"
+            )
+        if not 0 < self.num_temp_instances < self.num_anchors:
+            raise ValueError("need 0 < num_temp_instances < num_anchors")
+        if self.embed_dims % self.num_heads or self.embed_dims % self.num_groups:
+            raise ValueError("embed_dims must be divisible by num_heads and num_groups")
+        if self.embed_dims % 8:
+            raise ValueError("embed_dims must be divisible by 8 (anchor encoder split)")
+
+    @property
+    def num_keypoints(self) -> int:
+        return self.num_fixed_keypoints + self.num_learned_keypoints
+
+    @property
+    def is_baseline(self) -> bool:
+        """True when every BeyondSight switch is off (the SparseDrive baseline)."""
+        return not (
+            self.temporal_prior or self.posterior_fusion or self.unobs_supervision or self.observability_head
+        )
+
+    @property
+    def point_cloud_range(self) -> tuple[float, ...]:
+        """The BEV range, or the nuScenes detection range for cameras (used by default anchors)."""
+        if self.bev is not None:
+            return self.bev.point_cloud_range
+        return (-51.2, -51.2, -5.0, 51.2, 51.2, 3.0)
+
+
+SWITCHES: tuple[str, ...] = ("temporal_prior", "posterior_fusion", "unobs_supervision", "observability_head")
+
+
+def _sim_small() -> dict[str, Any]:
+    return {"name": "sim-small"}
+
+
+def _nuscenes_r50() -> dict[str, Any]:
+    return {
+        "name": "nuscenes-r50",
+        "input": "camera",
+        "bev": None,
+        "camera": CameraConfig(),
+        "embed_dims": 256,
+        "num_heads": 8,
+        "num_groups": 8,
+        "dropout": 0.1,
+        "num_anchors": 900,
+        "num_decoder_layers": 6,
+        "num_temp_instances": 600,
+        "num_decode": 300,
+        "prior_ffn_dims": 512,
+        "fusion_ffn_dims": 512,
+    }
+
+
+PRESETS = {"sim-small": _sim_small, "nuscenes-r50": _nuscenes_r50}
+
+
+def preset(name: str, **overrides: Any) -> ModelConfig:
+    """The named preset with ``overrides`` (any `ModelConfig` field, switches included) applied.
+
+    ``baseline=True`` is a shorthand for all four switches off (SparseDrive).
+    """
+    if name not in PRESETS:
+        raise KeyError(f"unknown preset {name!r}; known: {sorted(PRESETS)}")
+    values = PRESETS[name]()
+    if overrides.pop("baseline", False):
+        values.update(dict.fromkeys(SWITCHES, False))
+    known = {f.name for f in dataclasses.fields(ModelConfig)}
+    unknown = set(overrides) - known
+    if unknown:
+        raise TypeError(f"unknown ModelConfig fields: {sorted(unknown)}")
+    values.update(overrides)
+    return ModelConfig(**values)

@@ -1,0 +1,224 @@
+"""Sensor encoders: LiDAR points -> multi-scale BEV maps; 6 cameras -> ResNet-50 + FPN maps.
+
+BEV (the simulator has no cameras): points in the ego frame are binned into pillars of the
+``point_cloud_range`` raster; each cell gets occupancy, log point count, max / mean / min height
+(normalised to the z range) and mean / max intensity; a small CNN (stride-2 stages) with an FPN-style
+top-down path gives one ``embed_dims`` map per stage. Rows run along y and columns along x, the
+convention of `sampling.bev_grid`.
+
+Camera (SparseDrive): ResNet-50 + FPN, strides 4/8/16/32, 256 channels. torchvision's ResNet-50 is
+used when torchvision is importable; it is not installable next to this project's torch build, so
+a hand-written ResNet-50 of the same architecture (torchvision's v1.5 bottleneck: stride on the 3x3
+conv; [3, 4, 6, 3] blocks; random init, as pretrained weights cannot be downloaded here) stands in.
+Any backbone module returning a list of maps and exposing ``out_channels`` can be passed instead.
+"""
+
+from __future__ import annotations
+
+from typing import Final
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from beyondsight.model.config import BEVConfig, CameraConfig
+
+NUM_RASTER_FEATURES: Final[int] = 7
+_LOG_COUNT_SCALE: Final[float] = 1.0 / 4.0  # log1p(count) of ~50 points -> about 1
+
+
+def rasterize_points(points: list[Tensor], cfg: BEVConfig) -> Tensor:
+    """Pillar statistics ``(B, 7, H, W)`` of B point clouds ``(P_i, >=4)`` (x, y, z, intensity, ...)."""
+    x0, y0, z0, x1, y1, z1 = cfg.point_cloud_range
+    rows, cols = cfg.grid
+    out = []
+    for pts in points:
+        pts = pts.to(torch.float32)
+        ix = ((pts[:, 0] - x0) / (x1 - x0) * cols).floor().long()
+        iy = ((pts[:, 1] - y0) / (y1 - y0) * rows).floor().long()
+        keep = (ix >= 0) & (ix < cols) & (iy >= 0) & (iy < rows) & (pts[:, 2] >= z0) & (pts[:, 2] < z1)
+        pts, cell = pts[keep], (iy * cols + ix)[keep]
+        zn = (pts[:, 2] - z0) / (z1 - z0)
+        inten = pts[:, 3] / cfg.intensity_scale
+        n = rows * cols
+        count = pts.new_zeros(n).index_add_(0, cell, torch.ones_like(zn))
+        occupied = count > 0
+        denom = count.clamp_min(1)
+        zmax = pts.new_zeros(n).scatter_reduce_(0, cell, zn, "amax", include_self=False)
+        zmin = pts.new_ones(n).scatter_reduce_(0, cell, zn, "amin", include_self=False)
+        zmean = pts.new_zeros(n).index_add_(0, cell, zn) / denom
+        imean = pts.new_zeros(n).index_add_(0, cell, inten) / denom
+        imax = pts.new_zeros(n).scatter_reduce_(0, cell, inten, "amax", include_self=False)
+        zmin = torch.where(occupied, zmin, torch.zeros_like(zmin))
+        feats = torch.stack(
+            [occupied.float(), count.log1p() * _LOG_COUNT_SCALE, zmax, zmean, zmin, imean, imax], dim=0
+        )
+        out.append(feats.view(NUM_RASTER_FEATURES, rows, cols))
+    return torch.stack(out)
+
+
+def _conv_bn_relu(cin: int, cout: int, stride: int = 1) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(cin, cout, 3, stride, 1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True)
+    )
+
+
+class BEVEncoder(nn.Module):
+    """Points -> raster -> CNN stages (strides 1, 2, 4, ...) -> ``embed_dims`` maps (top-down fused)."""
+
+    def __init__(self, cfg: BEVConfig, embed_dims: int) -> None:
+        super().__init__()
+        self.cfg = cfg
+        stages: list[nn.Module] = []
+        cin = NUM_RASTER_FEATURES
+        for i, c in enumerate(cfg.channels):
+            blocks = [_conv_bn_relu(cin, c, stride=1 if i == 0 else 2)]
+            blocks += [_conv_bn_relu(c, c) for _ in range(cfg.blocks - 1)]
+            stages.append(nn.Sequential(*blocks))
+            cin = c
+        self.stages = nn.ModuleList(stages)
+        self.lateral = nn.ModuleList(nn.Conv2d(c, embed_dims, 1) for c in cfg.channels)
+
+    @property
+    def num_levels(self) -> int:
+        return len(self.cfg.channels)
+
+    def forward(self, points: list[Tensor]) -> list[Tensor]:
+        device = self.lateral[0].weight.device
+        x = rasterize_points([p.to(device) for p in points], self.cfg)
+        feats = []
+        for stage in self.stages:
+            x = stage(x)
+            feats.append(x)
+        outs = [lat(f) for lat, f in zip(self.lateral, feats, strict=True)]
+        for i in range(len(outs) - 2, -1, -1):
+            outs[i] = outs[i] + F.interpolate(outs[i + 1], size=outs[i].shape[-2:], mode="nearest")
+        return outs
+
+
+class Bottleneck(nn.Module):
+    """torchvision's ResNet v1.5 bottleneck (1x1, 3x3 with the stride, 1x1 x4)."""
+
+    expansion: Final[int] = 4
+
+    def __init__(self, cin: int, width: int, stride: int = 1) -> None:
+        super().__init__()
+        cout = width * self.expansion
+        self.conv1 = nn.Conv2d(cin, width, 1, bias=False)
+        self.bn1 = nn.BatchNorm2d(width)
+        self.conv2 = nn.Conv2d(width, width, 3, stride, 1, bias=False)
+        self.bn2 = nn.BatchNorm2d(width)
+        self.conv3 = nn.Conv2d(width, cout, 1, bias=False)
+        self.bn3 = nn.BatchNorm2d(cout)
+        self.relu = nn.ReLU(inplace=True)
+        self.downsample = (
+            nn.Sequential(nn.Conv2d(cin, cout, 1, stride, bias=False), nn.BatchNorm2d(cout))
+            if stride != 1 or cin != cout
+            else None
+        )
+
+    def forward(self, x: Tensor) -> Tensor:
+        identity = x if self.downsample is None else self.downsample(x)
+        out = self.relu(self.bn1(self.conv1(x)))
+        out = self.relu(self.bn2(self.conv2(out)))
+        out = self.bn3(self.conv3(out))
+        return self.relu(out + identity)
+
+
+class ResNet50(nn.Module):
+    """ResNet-50 (torchvision's architecture, random init) returning C2..C5 (strides 4, 8, 16, 32)."""
+
+    out_channels: tuple[int, ...] = (256, 512, 1024, 2048)
+
+    def __init__(self, layers: tuple[int, ...] = (3, 4, 6, 3)) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(3, 64, 7, 2, 3, bias=False)
+        self.bn1 = nn.BatchNorm2d(64)
+        self.relu = nn.ReLU(inplace=True)
+        self.maxpool = nn.MaxPool2d(3, 2, 1)
+        cin, stages = 64, []
+        for i, (blocks, width) in enumerate(zip(layers, (64, 128, 256, 512), strict=True)):
+            stage = [Bottleneck(cin, width, stride=1 if i == 0 else 2)]
+            cin = width * Bottleneck.expansion
+            stage += [Bottleneck(cin, width) for _ in range(blocks - 1)]
+            stages.append(nn.Sequential(*stage))
+        self.layer1, self.layer2, self.layer3, self.layer4 = stages
+        for m in self.modules():
+            if isinstance(m, nn.Conv2d):
+                nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
+            elif isinstance(m, Bottleneck):
+                nn.init.zeros_(m.bn3.weight)
+
+    def forward(self, x: Tensor) -> list[Tensor]:
+        x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
+        c2 = self.layer1(x)
+        c3 = self.layer2(c2)
+        c4 = self.layer3(c3)
+        return [c2, c3, c4, self.layer4(c4)]
+
+
+class _TorchvisionResNet50(nn.Module):
+    """torchvision's ResNet-50 (no weights) as a C2..C5 feature extractor."""
+
+    out_channels: tuple[int, ...] = (256, 512, 1024, 2048)
+
+    def __init__(self) -> None:
+        super().__init__()
+        from torchvision.models import resnet50
+
+        self.net = resnet50(weights=None)
+        del self.net.fc
+
+    def forward(self, x: Tensor) -> list[Tensor]:
+        n = self.net
+        x = n.maxpool(n.relu(n.bn1(n.conv1(x))))
+        c2 = n.layer1(x)
+        c3 = n.layer2(c2)
+        c4 = n.layer3(c3)
+        return [c2, c3, c4, n.layer4(c4)]
+
+
+def resnet50_backbone() -> nn.Module:
+    """torchvision's ResNet-50 when torchvision is importable, else the hand-written one."""
+    try:
+        import torchvision  # noqa: F401
+    except ImportError:
+        return ResNet50()
+    return _TorchvisionResNet50()
+
+
+class FPN(nn.Module):
+    """Feature pyramid: 1x1 laterals, nearest top-down sum, 3x3 output convs (mmdet FPN, no extra levels)."""
+
+    def __init__(self, in_channels: tuple[int, ...], out_channels: int) -> None:
+        super().__init__()
+        self.lateral = nn.ModuleList(nn.Conv2d(c, out_channels, 1) for c in in_channels)
+        self.output = nn.ModuleList(nn.Conv2d(out_channels, out_channels, 3, padding=1) for _ in in_channels)
+
+    def forward(self, feats: list[Tensor]) -> list[Tensor]:
+        lat = [m(f) for m, f in zip(self.lateral, feats, strict=True)]
+        for i in range(len(lat) - 2, -1, -1):
+            lat[i] = lat[i] + F.interpolate(lat[i + 1], size=lat[i].shape[-2:], mode="nearest")
+        return [m(x) for m, x in zip(self.output, lat, strict=True)]
+
+
+class CameraEncoder(nn.Module):
+    """``images (B, V, 3, H, W)`` -> per level ``(B, V, C, H / s, W / s)`` (backbone + FPN)."""
+
+    def __init__(self, cfg: CameraConfig, backbone: nn.Module | None = None) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.backbone = resnet50_backbone() if backbone is None else backbone
+        channels = tuple(self.backbone.out_channels)
+        if len(channels) != len(cfg.strides):
+            raise ValueError(f"backbone gives {len(channels)} levels, config expects {len(cfg.strides)}")
+        self.neck = FPN(channels, cfg.fpn_channels)
+
+    @property
+    def num_levels(self) -> int:
+        return len(self.cfg.strides)
+
+    def forward(self, images: Tensor) -> list[Tensor]:
+        b, v = images.shape[:2]
+        feats = self.neck(self.backbone(images.flatten(0, 1)))
+        return [f.view(b, v, *f.shape[1:]) for f in feats]

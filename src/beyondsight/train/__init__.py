@@ -1,0 +1,1 @@
+"""Training and prediction: version -> tensors, streaming sampler, two-stage loop, checkpoints."""

@@ -1,0 +1,365 @@
+"""Two-stage training of BeyondSight / SparseDrive on a version, streamed in time order.
+
+Protocol (paper, "Implementation Details" and supplementary "Training"; SparseDrive): stage 1 trains
+perception (detection decoders; motion/planning head skipped), stage 2 all heads. AdamW, weight
+decay 1e-3, learning rates 4e-4 / 3e-4, encoder ("backbone") multipliers 0.5 / 0.1, cosine schedule
+after a linear warm-up of 500 iterations (scaled down to 10 % of a stage for short runs), gradient
+clipping at norm 25, mixed precision on a GPU. Samples are streamed: B streams each walk one scene
+in time order (the temporal state of the model is carried from frame to frame, reset at a new
+scene), as SparseDrive's sequential sampler does.
+
+Checkpoints are written atomically (temp file + rename) every ``checkpoint_every`` steps and at
+the end of each stage; ``resume=True`` continues from the last one at the same step count.
+Multi-GPU / multi-node: run under ``torchrun``; scenes are split whole across ranks and the model
+is wrapped in DistributedDataParallel.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..core.errors import BeyondSightError
+from ..model.anchors import kmeans_anchors, kmeans_trajectories
+from ..model.batch import Batch
+from ..model.beyondsight import build_model
+from .dataset import Frame, SceneDataset
+
+#: ablation name -> model switches (paper Table "Ablation study"; all off is SparseDrive).
+ABLATIONS: dict[str, dict[str, bool]] = {
+    "baseline": dict(temporal_prior=False, posterior_fusion=False, unobs_supervision=False, observability_head=False),
+    "prior": dict(temporal_prior=True, posterior_fusion=False, unobs_supervision=False, observability_head=False),
+    "prior-fusion": dict(temporal_prior=True, posterior_fusion=True, unobs_supervision=False, observability_head=False),
+    "prior-fusion-unobs": dict(temporal_prior=True, posterior_fusion=True, unobs_supervision=True, observability_head=False),
+    "beyondsight": dict(temporal_prior=True, posterior_fusion=True, unobs_supervision=True, observability_head=True),
+}  # fmt: skip
+
+
+@dataclass
+class TrainConfig:
+    """What `train` does; every field is recorded in the checkpoint and ``train_config.json``."""
+
+    preset: str = "sim-small"
+    ablation: str = "beyondsight"
+    split: str = "train"
+    batch_size: int = 2
+    stage1_epochs: float = 6.0
+    stage2_epochs: float = 2.0
+    max_steps: int | None = None  # caps each stage (for smoke runs and tests)
+    lr_stage1: float = 4e-4
+    lr_stage2: float = 3e-4
+    backbone_mult_stage1: float = 0.5
+    backbone_mult_stage2: float = 0.1
+    weight_decay: float = 1e-3
+    warmup_iters: int = 500
+    grad_clip: float = 25.0
+    seed: int = 0
+    checkpoint_every: int = 200
+    device: str = "auto"
+    amp: bool = True
+    threads: int | None = None
+    model_overrides: dict = field(default_factory=dict)
+
+
+def model_overrides(overrides: dict) -> dict:
+    """Overrides as stored in JSON (nested ``bev`` as a dict, lists for tuples) -> `ModelConfig` fields."""
+    from ..model.config import BEVConfig
+
+    out = dict(overrides)
+    if isinstance(out.get("bev"), dict):
+        out["bev"] = BEVConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in out["bev"].items()})
+    return out
+
+
+def collate(frames: list[Frame], device: torch.device | str = "cpu") -> Batch:
+    """Frames of B streams -> a `Batch` (tensors on ``device``)."""
+
+    def t(x, dtype=torch.float32):
+        return torch.as_tensor(np.asarray(x), dtype=dtype)
+
+    return Batch(
+        prev_to_cur=t(np.stack([f.prev_to_cur for f in frames])),
+        dt=t([f.dt for f in frames]),
+        scene_start=t([f.scene_start for f in frames], torch.bool),
+        ego_status=t(np.stack([f.ego_status for f in frames])),
+        command=t([f.command for f in frames], torch.long),
+        points=[t(f.points) for f in frames],
+        gt_boxes=[t(f.boxes) for f in frames],
+        gt_labels=[t(f.labels, torch.long) for f in frames],
+        gt_observable=[t(f.observable, torch.bool) for f in frames],
+        gt_track_ids=[t(f.track_ids, torch.long) for f in frames],
+        gt_future=[t(f.future) for f in frames],
+        gt_future_mask=[t(f.future_mask, torch.bool) for f in frames],
+        ego_future=t(np.stack([f.ego_future for f in frames])),
+        ego_future_mask=t(np.stack([f.ego_future_mask for f in frames]), torch.bool),
+    ).to(device)
+
+
+def stream_schedule(
+    lengths: list[int], batch_size: int, seed: int, epoch: int
+) -> list[list[tuple[int, int]]]:
+    """One epoch of steps; each step lists the (scene, keyframe) of every one of B streams.
+
+    Scenes are shuffled per epoch (seeded) and dealt to the stream with the fewest frames so far,
+    each walked from its first keyframe to its last; a stream that ends early is topped up with
+    the start of a random scene of the epoch, so every step has B frames.
+    """
+    order = list(range(len(lengths)))
+    random.Random(seed * 1_000_003 + epoch).shuffle(order)
+    b = max(1, min(batch_size, len(order)))
+    streams: list[list[tuple[int, int]]] = [[] for _ in range(b)]
+    for sc in order:
+        shortest = min(range(b), key=lambda i: len(streams[i]))
+        streams[shortest] += [(sc, k) for k in range(lengths[sc])]
+    total = max(len(st) for st in streams) if streams else 0
+    fill = random.Random(seed + 7919 * epoch)
+    for st in streams:
+        while len(st) < total:
+            sc = fill.choice(order)
+            st += [(sc, k) for k in range(min(lengths[sc], total - len(st)))]
+    return [[st[t] for st in streams] for t in range(total)]
+
+
+def _device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+def _anchors(ds: SceneDataset, model: nn.Module, seed: int) -> None:
+    """k-means anchors from the training GT: boxes, per-class motion modes, per-command plans."""
+    cfg = model.cfg
+    boxes, trajs, plans = [], {c: [] for c in range(cfg.num_classes)}, {c: [] for c in range(3)}
+    for si, n in enumerate(ds.scene_lengths()):
+        for k in range(0, n, 2):
+            f = ds.frame(si, k)
+            boxes.append(f.boxes)
+            full = f.future_mask.all(axis=1)
+            c, s = np.cos(f.boxes[:, 6]), np.sin(f.boxes[:, 6])
+            rel = f.future - f.boxes[:, None, :2]
+            agent = np.stack([c[:, None] * rel[..., 0] + s[:, None] * rel[..., 1],
+                              -s[:, None] * rel[..., 0] + c[:, None] * rel[..., 1]], -1)  # fmt: skip
+            for j in np.flatnonzero(full):
+                trajs[int(f.labels[j])].append(agent[j])
+            if f.ego_future_mask.all():
+                plans[f.command].append(f.ego_future)
+    all_boxes = torch.as_tensor(np.concatenate(boxes)) if boxes else torch.zeros(0, 9)
+    det = kmeans_anchors(all_boxes, cfg.num_anchors, seed=seed) if len(all_boxes) else None
+    zero_m = torch.zeros(cfg.fut_mode, cfg.fut_ts, 2)
+    motion = torch.stack([
+        kmeans_trajectories(torch.as_tensor(np.array(trajs[c])), cfg.fut_mode, seed=seed) if trajs[c] else zero_m
+        for c in range(cfg.num_classes)
+    ])  # fmt: skip
+    straight = torch.zeros(cfg.ego_fut_mode, cfg.ego_fut_ts, 2)
+    straight[..., 0] = (
+        torch.linspace(1, 6, cfg.ego_fut_ts)[None] * torch.linspace(0.5, 2.0, cfg.ego_fut_mode)[:, None]
+    )
+    plan = torch.stack([
+        kmeans_trajectories(torch.as_tensor(np.array(plans[c])), cfg.ego_fut_mode, seed=seed) if plans[c] else straight
+        for c in range(3)
+    ])  # fmt: skip
+    model.set_anchors(det, motion, plan)
+
+
+def _param_groups(model: nn.Module, lr: float, mult: float, wd: float) -> list[dict]:
+    enc, rest = [], []
+    for name, p in model.named_parameters():
+        (enc if name.startswith("encoder.") else rest).append(p)
+    return [{"params": enc, "lr": lr * mult, "base_lr": lr * mult}, {"params": rest, "lr": lr, "base_lr": lr}]
+
+
+def _lr_factor(step: int, total: int, warmup: int) -> float:
+    if step < warmup:
+        return (step + 1) / warmup
+    progress = (step - warmup) / max(1, total - warmup)
+    return 0.5 * (1 + math.cos(math.pi * min(1.0, progress)))
+
+
+def _save(path: Path, payload: dict) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+
+
+def train(
+    dataroot: str | os.PathLike[str],
+    version: str,
+    work_dir: str | os.PathLike[str],
+    cfg: TrainConfig | None = None,
+    resume: bool = False,
+    progress: bool = False,
+    log=None,
+) -> Path:
+    """Train a model; returns the path of the final checkpoint ``WORK_DIR/model.pt``."""
+    from tqdm import tqdm
+
+    cfg = cfg or TrainConfig()
+    say = log or (lambda *_: None)
+    if cfg.ablation not in ABLATIONS:
+        raise BeyondSightError(f"unknown ablation {cfg.ablation!r} (choose from {', '.join(ABLATIONS)})")
+    work = Path(work_dir)
+    work.mkdir(parents=True, exist_ok=True)
+    dist = _init_distributed()
+    rank, world = (torch.distributed.get_rank(), torch.distributed.get_world_size()) if dist else (0, 1)
+    device = _device(cfg.device) if not dist else torch.device(f"cuda:{int(os.environ.get('LOCAL_RANK', 0))}")
+    # one intra-op thread on CPU unless told otherwise: this model's many small ops spend more time
+    # in OpenMP hand-offs than in arithmetic with more threads (measured: 0.8 s vs ~7 s a step on
+    # 2 busy cores); run several trainings side by side to use more cores
+    torch.set_num_threads(cfg.threads or (torch.get_num_threads() if device.type == "cuda" else 1))
+    torch.manual_seed(cfg.seed)
+    random.seed(cfg.seed)
+
+    switches = ABLATIONS[cfg.ablation]
+    model = build_model(cfg.preset, **switches, **model_overrides(cfg.model_overrides))
+    aware = switches["temporal_prior"] or switches["posterior_fusion"]
+    ds = SceneDataset(dataroot, version, cfg.split, model.cfg.point_cloud_range, observability_aware=aware)
+    if not ds.scenes:
+        raise BeyondSightError(f"{version} split {cfg.split!r} has no scenes")
+    ckpt_path = work / "checkpoint.pt"
+    state_payload = (
+        torch.load(ckpt_path, map_location="cpu", weights_only=False)
+        if resume and ckpt_path.exists()
+        else None
+    )
+    if state_payload is None:
+        _anchors(ds, model, cfg.seed)
+    model.to(device)
+    # stage 1 leaves the motion head unused, so DDP must tolerate unused parameters
+    ddp = nn.parallel.DistributedDataParallel(model, find_unused_parameters=True) if dist else None
+    (work / "train_config.json").write_text(
+        json.dumps(asdict(cfg) | {"dataroot": str(dataroot), "version": version}, indent=1)
+    )
+
+    lengths = ds.scene_lengths()
+    mine = [i for i in range(len(lengths)) if i % world == rank]
+    local_lengths = [lengths[i] for i in mine]
+    steps_per_epoch = len(stream_schedule(local_lengths, cfg.batch_size, cfg.seed, 0))
+    use_amp = cfg.amp and device.type == "cuda"
+    history: list[dict] = []
+    start_stage, start_step = 1, 0
+    if state_payload is not None:
+        model.load_state_dict(state_payload["model"])
+        start_stage, start_step = state_payload["stage"], state_payload["step"]
+        history = state_payload.get("history", [])
+        say(f"resuming stage {start_stage} at step {start_step}")
+    t_start = time.perf_counter()
+    for stage in (1, 2):
+        if stage < start_stage:
+            continue
+        epochs = cfg.stage1_epochs if stage == 1 else cfg.stage2_epochs
+        total = max(1, round(epochs * steps_per_epoch))
+        if cfg.max_steps is not None:
+            total = min(total, cfg.max_steps)
+        lr = cfg.lr_stage1 if stage == 1 else cfg.lr_stage2
+        mult = cfg.backbone_mult_stage1 if stage == 1 else cfg.backbone_mult_stage2
+        opt = torch.optim.AdamW(
+            _param_groups(model, lr, mult, cfg.weight_decay), lr=lr, weight_decay=cfg.weight_decay
+        )
+        scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
+        warmup = min(cfg.warmup_iters, max(1, total // 10))
+        step = start_step if stage == start_stage else 0
+        if state_payload is not None and stage == start_stage and "optimizer" in state_payload:
+            opt.load_state_dict(state_payload["optimizer"])
+        bar = tqdm(
+            total=total,
+            initial=step,
+            desc=f"train {cfg.ablation} stage {stage}",
+            disable=not progress or rank,
+        )
+        temporal = None
+        epoch = step // steps_per_epoch
+        schedule = stream_schedule(local_lengths, cfg.batch_size, cfg.seed, epoch)
+        pos = step % steps_per_epoch
+        t_stage = time.perf_counter()
+        while step < total:
+            if pos >= len(schedule):
+                epoch += 1
+                schedule = stream_schedule(local_lengths, cfg.batch_size, cfg.seed, epoch)
+                pos = 0
+            frames = [ds.frame(mine[si], k) for si, k in schedule[pos]]
+            if temporal is None:  # (re)start: every stream begins a fresh temporal state
+                for f in frames:
+                    f.scene_start = True
+            batch = collate(frames, device)
+            for g in opt.param_groups:
+                g["lr"] = g["base_lr"] * _lr_factor(step, total, warmup)
+            with torch.autocast(device.type, enabled=use_amp):
+                outputs, temporal = (ddp or model)(batch, temporal, stage=stage)
+                losses = model.loss(outputs, batch, stage)
+            opt.zero_grad(set_to_none=True)
+            scaler.scale(losses["total"]).backward()
+            scaler.unscale_(opt)
+            grad_norm = float(nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip))
+            scaler.step(opt)
+            scaler.update()
+            step += 1
+            pos += 1
+            rec = {
+                "stage": stage,
+                "step": step,
+                "loss": float(losses["total"].detach()),
+                "grad_norm": grad_norm,
+            }
+            rec.update({k: float(v.detach()) for k, v in losses.items() if k != "total"})
+            history.append(rec)
+            bar.set_postfix(loss=f"{rec['loss']:.3f}")
+            bar.update()
+            if rank == 0 and (step % cfg.checkpoint_every == 0 or step == total):
+                _save(ckpt_path, {"model": model.state_dict(), "optimizer": opt.state_dict(), "stage": stage,
+                                  "step": step, "config": asdict(cfg), "history": history})  # fmt: skip
+        bar.close()
+        dt = time.perf_counter() - t_stage
+        done = step - (start_step if stage == start_stage else 0)
+        say(f"stage {stage}: {done} steps in {dt:.1f} s ({dt / max(done, 1):.3f} s/step, "
+            f"{steps_per_epoch} steps/epoch)")  # fmt: skip
+        if rank == 0:
+            _save(ckpt_path, {"model": model.state_dict(), "stage": stage + 1, "step": 0,
+                              "config": asdict(cfg), "history": history})  # fmt: skip
+        state_payload = None
+        start_step = 0
+    final = work / "model.pt"
+    if rank == 0:
+        _save(final, {"model": model.state_dict(), "config": asdict(cfg), "model_config": _model_cfg_dict(model),
+                      "history": history, "seconds": time.perf_counter() - t_start,
+                      "steps_per_epoch": steps_per_epoch})  # fmt: skip
+    if dist:
+        torch.distributed.destroy_process_group()
+    return final
+
+
+def _model_cfg_dict(model: nn.Module) -> dict:
+    return json.loads(json.dumps(asdict(model.cfg), default=list))
+
+
+def _init_distributed() -> bool:
+    if int(os.environ.get("WORLD_SIZE", "1")) <= 1:
+        return False
+    backend = "nccl" if torch.cuda.is_available() else "gloo"
+    torch.distributed.init_process_group(backend)
+    if torch.cuda.is_available():
+        torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", 0)))
+    return True
+
+
+def load_model(checkpoint: str | os.PathLike[str], device: str = "cpu") -> tuple[nn.Module, dict]:
+    """A trained model from ``model.pt`` (or ``checkpoint.pt``) and its training config."""
+    path = Path(checkpoint)
+    if not path.exists():
+        raise BeyondSightError(f"no checkpoint {path}")
+    payload = torch.load(path, map_location=device, weights_only=False)
+    cfg = payload["config"]
+    model = build_model(
+        cfg["preset"], **ABLATIONS[cfg["ablation"]], **model_overrides(cfg.get("model_overrides", {}))
+    )
+    model.load_state_dict(payload["model"])
+    model.to(device).eval()
+    return model, cfg

@@ -1,0 +1,132 @@
+"""Streaming inference: a trained model over a split -> ``results.json`` (DESIGN.md §3.4).
+
+Each scene is walked in time order with the model's temporal state carried along (several scenes
+at once, one per stream). Boxes, velocities and forecast trajectories are converted from the ego
+frame to the global frame with the keyframe's ego pose; plans stay in the ego frame. Every sample
+of the split gets an entry (the devkit requires it), tracks are ``<scene>-<id>``, and attribute
+names follow the predicted speed as the nuScenes baselines do.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..core.classes import DETECTION_NAMES
+from ..core.geometry import yaw_to_quaternion
+from .dataset import Frame, SceneDataset
+from .loop import ABLATIONS, collate, load_model
+
+
+def _attribute(name: str, speed: float) -> str:
+    if name in ("car", "truck", "bus", "trailer", "construction_vehicle"):
+        return "vehicle.moving" if speed > 0.5 else "vehicle.parked"
+    if name == "pedestrian":
+        return "pedestrian.moving" if speed > 0.3 else "pedestrian.standing"
+    if name in ("bicycle", "motorcycle"):
+        return "cycle.with_rider" if speed > 0.5 else "cycle.without_rider"
+    return ""
+
+
+def _to_global(frame: Frame, det: dict) -> list[dict]:
+    ego_t = frame.ego_translation
+    eyaw = 2.0 * np.arctan2(frame.ego_rotation[3], frame.ego_rotation[0])
+    c, s = np.cos(eyaw), np.sin(eyaw)
+    boxes = det["boxes"].numpy().astype(np.float64)
+    scores = det["scores"].numpy()
+    labels = det["labels"].numpy()
+    tracks = det["track_ids"].numpy()
+    obs = det["observability"].numpy()
+    trajs = det["trajs"].numpy().astype(np.float64) if "trajs" in det else None
+    traj_scores = det["traj_scores"].numpy() if "traj_scores" in det else None
+    out = []
+    for i in range(len(boxes)):
+        x, y, z, w, length, h, yaw, vx, vy = boxes[i]
+        gx, gy = ego_t[0] + c * x - s * y, ego_t[1] + s * x + c * y
+        gvx, gvy = c * vx - s * vy, s * vx + c * vy
+        name = DETECTION_NAMES[int(labels[i])]
+        rec = {
+            "sample_token": frame.sample_token,
+            "translation": [float(gx), float(gy), float(ego_t[2] + z)],
+            "size": [float(max(w, 1e-3)), float(max(length, 1e-3)), float(max(h, 1e-3))],
+            "rotation": yaw_to_quaternion(yaw + eyaw).tolist(),
+            "velocity": [float(gvx), float(gvy)],
+            "detection_name": name,
+            "detection_score": float(scores[i]),
+            "attribute_name": _attribute(name, float(np.hypot(vx, vy))),
+            "observability_score": float(obs[i]),
+        }
+        if tracks[i] >= 0:
+            rec["tracking_id"] = f"{frame.scene}-{int(tracks[i])}"
+        if trajs is not None:
+            tx = ego_t[0] + c * trajs[i, ..., 0] - s * trajs[i, ..., 1]
+            ty = ego_t[1] + s * trajs[i, ..., 0] + c * trajs[i, ..., 1]
+            rec["trajs"] = np.stack([tx, ty], -1).round(4).tolist()
+            rec["traj_scores"] = [float(v) for v in traj_scores[i]]
+        out.append(rec)
+    return out
+
+
+@torch.no_grad()
+def predict(
+    checkpoint: str | os.PathLike[str],
+    dataroot: str | os.PathLike[str],
+    version: str,
+    split: str = "val",
+    batch_size: int = 4,
+    device: str = "cpu",
+    progress: bool = False,
+) -> dict:
+    """Results of a checkpoint on a split, as the nuScenes submission dict (plus trajs and plans)."""
+    from tqdm import tqdm
+
+    if device == "cpu":
+        torch.set_num_threads(1)  # see `loop.train`: small ops, thread hand-offs dominate
+    model, cfg = load_model(checkpoint, device)
+    aware = ABLATIONS[cfg["ablation"]]["temporal_prior"]
+    ds = SceneDataset(dataroot, version, split, model.cfg.point_cloud_range, observability_aware=aware)
+    results: dict[str, list[dict]] = {}
+    plans: dict[str, list[list[float]]] = {}
+    order = list(range(len(ds.scenes)))
+    bar = tqdm(total=len(ds), desc="predict", unit="frame", disable=not progress)
+    for start in range(0, len(order), batch_size):
+        group = order[start : start + batch_size]
+        state = None
+        n = max(ds.scene_lengths()[g] for g in group)
+        lengths = [ds.scene_lengths()[g] for g in group]
+        for k in range(n):
+            # a stream whose scene has ended repeats its last frame (outputs ignored) to keep B fixed
+            frames = [ds.frame(g, min(k, m - 1)) for g, m in zip(group, lengths, strict=True)]
+            if state is None:
+                for f in frames:
+                    f.scene_start = True
+            batch = collate(frames, device)
+            outputs, state = model(batch, state, stage=2)
+            for f, det, m in zip(frames, model.decode(outputs), lengths, strict=True):
+                if k >= m:
+                    continue
+                results[f.sample_token] = _to_global(f, det)
+                if "plan" in det:
+                    plans[f.sample_token] = det["plan"].numpy().astype(np.float64).round(4).tolist()
+                bar.update()
+    bar.close()
+    return {
+        "meta": {"use_lidar": True, "use_camera": False, "use_radar": False, "use_map": False,
+                 "use_external": False, "checkpoint": str(checkpoint), "ablation": cfg["ablation"]},
+        "results": results,
+        "plans": plans,
+    }  # fmt: skip
+
+
+def write_results(results: dict, out: str | os.PathLike[str]) -> Path:
+    """Write results.json atomically."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp")
+    tmp.write_text(json.dumps(results))
+    os.replace(tmp, out)
+    return out

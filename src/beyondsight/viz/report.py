@@ -1,0 +1,285 @@
+"""The demo's report: the paper's tables with our numbers, and the figures, as one HTML page.
+
+Tables (paper): planning (L2 / collision, with the extra column against all GT); perception,
+tracking and prediction; observability-conditioned detection and prediction; ablation; object
+permanence by occlusion duration; label quality (holdout, and against the simulator's truth);
+adaptive matching coefficients; the annotation statistics. Figures: BEV frames where the baseline
+drops an occluded actor and BeyondSight keeps it, occlusion statistics, error growth.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..core.geometry import box_corners_bev, quaternion_to_yaw
+
+NAMES = {
+    "baseline-standard": "SparseDrive (standard annotations)",
+    "baseline-permanence": "SparseDrive (permanence annotations)",
+    "beyondsight": "BeyondSight",
+}
+
+
+def _f(v, digits: int = 3) -> str:
+    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+        return "–"
+    return f"{v:.{digits}f}"
+
+
+def _pct(v) -> str:
+    return "–" if v is None else _f(100.0 * v, 2)
+
+
+def _table(title: str, header: list[str], rows: list[list[str]], note: str = "") -> str:
+    th = "".join(f"<th>{html.escape(h)}</th>" for h in header)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in rows)
+    n = f"<p class='note'>{html.escape(note)}</p>" if note else ""
+    return f"<h2>{html.escape(title)}</h2><table><thead><tr>{th}</tr></thead><tbody>{body}</tbody></table>{n}"
+
+
+def _get(d: dict, *keys, default=None):
+    for k in keys:
+        if not isinstance(d, dict) or k not in d:
+            return default
+        d = d[k]
+    return d
+
+
+def _planning(metrics: dict[str, dict]) -> str:
+    rows = []
+    for name, m in metrics.items():
+        p = _get(m, "planning", "all", default={})
+        l2 = p.get("L2", {})
+        co, ca = p.get("collision_obs", {}), p.get("collision_all", {})
+        rows.append([NAMES.get(name, name)] + [_f(l2.get(k), 2) for k in ("1s", "2s", "3s", "avg")]
+                    + [_pct(co.get(k)) for k in ("1s", "2s", "3s", "avg")] + [_pct(ca.get("avg"))])  # fmt: skip
+    return _table("Open-loop planning (val)", ["Method", "L2 1s", "L2 2s", "L2 3s", "L2 avg", "CR 1s %",
+                  "CR 2s %", "CR 3s %", "CR avg %", "CR avg % (all GT)"], rows,
+                  "CR: collisions against observable GT (published protocol); last column: against all GT incl. unobservable actors.")  # fmt: skip
+
+
+def _perception(metrics: dict[str, dict]) -> str:
+    rows = []
+    for name, m in metrics.items():
+        d = _get(m, "detection", "nuscenes", default={})
+        rows.append([NAMES.get(name, name), _f(d.get("mAP")), _f(d.get("NDS")), _f(_get(m, "tracking", "nuscenes", "amota")),
+                     _f(_get(m, "motion", "obs", "car", "minADE")), _f(_get(m, "motion", "obs", "car", "EPA"))])  # fmt: skip
+    return _table(
+        "Perception, tracking and prediction (standard protocol)",
+        ["Method", "mAP", "NDS", "AMOTA", "minADE", "EPA"],
+        rows,
+    )
+
+
+def _observability(metrics: dict[str, dict]) -> str:
+    out = []
+    for subset in ("all", "obs", "unobs"):
+        rows = []
+        for name, m in metrics.items():
+            d = _get(m, "detection", subset, default={})
+            rows.append([NAMES.get(name, name), _f(d.get("mAP")), _f(d.get("NDS")),
+                         _f(_get(m, "motion", subset, "car", "minADE")), _f(_get(m, "motion", subset, "car", "EPA"))])  # fmt: skip
+        out.append(_table(f"Observability-conditioned ({subset})", ["Method", f"mAP_{subset}", f"NDS_{subset}",
+                          f"minADE_{subset}", f"EPA_{subset}"], rows))  # fmt: skip
+    return "".join(out)
+
+
+def _ablation(metrics: dict[str, dict]) -> str:
+    rows = []
+    for name, m in metrics.items():
+        rows.append([NAMES.get(name, name), _f(_get(m, "detection", "obs", "mAP")), _f(_get(m, "detection", "unobs", "mAP")),
+                     _f(_get(m, "detection", "all", "mAP")), _f(_get(m, "planning", "all", "L2", "avg"), 2),
+                     _pct(_get(m, "planning", "all", "collision_obs", "avg"))])  # fmt: skip
+    return _table(
+        "Ablation (rows run in this demo)",
+        ["Configuration", "mAP_obs", "mAP_unobs", "mAP_all", "L2 avg", "CR avg %"],
+        rows,
+    )
+
+
+def _occlusion(metrics: dict[str, dict]) -> str:
+    rows = []
+    for name, m in metrics.items():
+        for b in ("0-2", "2-4", "4-6"):
+            o = _get(m, "occlusion", b, default={})
+            rows.append(
+                [
+                    NAMES.get(name, name),
+                    f"{b} s",
+                    _f(o.get("mAP")),
+                    _f(o.get("NDS")),
+                    _f(o.get("TPR"), 2),
+                    _f(o.get("FDR"), 2),
+                ]
+            )
+    return _table(
+        "Object permanence by occlusion duration",
+        ["Method", "T_occ", "mAP_unobs", "NDS_unobs", "TPR_unobs", "FDR_unobs"],
+        rows,
+    )
+
+
+def _quality(quality: dict) -> str:
+    truth = {(r["section"], r["row"]): r for r in quality.get("truth", [])}
+
+    def cells(mm):
+        if not mm:
+            return ["–", "–", "–"]
+        return [f"{mm['l2_mean']:.2f} / {mm['l2_p90']:.2f}", f"{mm['iou_mean']:.2f} / {mm['iou_p10']:.2f}",
+                f"{mm['hit_2m']:.2f} / {mm['hit_1m']:.2f}"]  # fmt: skip
+
+    rows = []
+    for r in quality["holdout"]:
+        t = truth.get((r["section"], r["row"]))
+        rows.append(
+            [r["row"], f"{r['labels']:.2f}"]
+            + cells(r["metrics"])
+            + (cells(t["metrics"] if t else None) if truth else [])
+        )
+    header = ["Label subset", "Labels", "L2 (m) µ / P90", "BEV IoU µ / P10", "Hit <2m / <1m"]
+    if truth:
+        header += ["truth: L2 µ / P90", "truth: IoU µ / P10", "truth: Hit <2m / <1m"]
+    return _table("Label quality (holdout reconstruction; and the generated labels against the true hidden states)", header, rows,
+                  f"{quality['n_experiments']} holdout experiments; prevalence weights cover {quality['coverage']:.1%} of the generated labels.")  # fmt: skip
+
+
+def _coefficients(tol: dict) -> str:
+    rows = []
+    for g in ("vehicle", "cyclist", "pedestrian"):
+        c = tol["coefficients"][g]
+        rows.append([g.capitalize(), f"{c['alpha']:.4f}", f"{c['beta']:.4f}", f"{c['gamma']:.4f}", str(tol["n_pairs"][g]),
+                     _f(tol["fraction_under"].get(g), 3)])  # fmt: skip
+    return _table(
+        "Adaptive matching coefficients (fitted)", ["Class", "α", "β", "γ", "pairs", "share under"], rows
+    )
+
+
+def _stats(stats: dict) -> str:
+    b, fr = stats["boxes"], stats["fractions"]
+    rows = [[label, str(b[k]), f"{fr[k]:.1%}"] for label, k in (
+        ("Original annotations (observable)", "observable"), ("Zero-point boxes", "zero-point"),
+        ("Interpolated states", "interpolated"), ("Extrapolated terminal states", "extrapolated"))]  # fmt: skip
+    rows.append([f"Total ({stats['version']})", str(stats["total"]), "100%"])
+    t = stats.get("truth") or {}
+    note = ""
+    if t:
+        note = (f"Against the simulator's truth: interpolated {t['interpolated_mean_error_m']:.3f} m, extrapolated "
+                f"{t['extrapolated_mean_error_m']:.3f} m mean centre error; at 4-6 s ours {t['horizon_4_6s_mean_error_m']:.2f} m vs "
+                f"constant velocity {t['horizon_4_6s_cv_mean_error_m']:.2f} m.")  # fmt: skip
+    return _table(
+        "nuScenes-Permanence statistics (simulator)", ["Annotation type", "Boxes", "Fraction"], rows, note
+    )
+
+
+def qualitative(work: Path, gt: dict, out: Path) -> Path | None:
+    """BEV frames where an unobservable actor is missed by the baseline and kept by BeyondSight."""
+    paths = {n: work / n / "results.json" for n in ("baseline-permanence", "beyondsight")}
+    base_std = work / "baseline-standard" / "results.json"
+    if base_std.exists():
+        paths["baseline-permanence"] = base_std
+    if not all(p.exists() for p in paths.values()):
+        return None
+    res = {n: json.loads(p.read_text())["results"] for n, p in paths.items()}
+    best, best_score = None, -1.0
+    for tok, s in gt["samples"].items():
+        hidden = [b for b in s["boxes"] if not b["observable"] and 0.5 <= b["unobs_duration"] <= 4.0]
+        for b in hidden:
+            ex, ey = s["ego_translation"][:2]
+            if np.hypot(b["translation"][0] - ex, b["translation"][1] - ey) > 35:
+                continue
+
+            def near(preds, b=b):
+                return max([p["detection_score"] for p in preds if p["detection_name"] == b["detection_name"]
+                            and np.hypot(p["translation"][0] - b["translation"][0], p["translation"][1] - b["translation"][1]) < 2.0]
+                           + [0.0])  # fmt: skip
+
+            score = near(res["beyondsight"].get(tok, [])) - near(res["baseline-permanence"].get(tok, []))
+            if score > best_score:
+                best, best_score = (tok, b), score
+    if best is None:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tok, target = best
+    s = gt["samples"][tok]
+    ex, ey = s["ego_translation"][:2]
+    eyaw = float(quaternion_to_yaw(np.array(s["ego_rotation"])))
+    c, sn = np.cos(-eyaw), np.sin(-eyaw)
+
+    def boxes(recs):
+        if not recs:
+            return np.zeros((0, 7))
+        t = np.array([r["translation"] for r in recs], dtype=np.float64)
+        dx, dy = t[:, 0] - ex, t[:, 1] - ey
+        yaw = quaternion_to_yaw(np.array([r["rotation"] for r in recs], dtype=np.float64)) - eyaw
+        sz = np.array([r["size"] for r in recs], dtype=np.float64)
+        return np.column_stack([c * dx - sn * dy, sn * dx + c * dy, t[:, 2], sz, yaw])
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 5))
+    for ax, (name, title) in zip(
+        axes, (("baseline-permanence", "SparseDrive baseline"), ("beyondsight", "BeyondSight")), strict=True
+    ):
+        gt_boxes = boxes(s["boxes"])
+        for corners, b in zip(box_corners_bev(gt_boxes), s["boxes"], strict=True):
+            poly = np.vstack([corners, corners[:1]])
+            ax.plot(poly[:, 0], poly[:, 1], color="#2ca02c" if b["observable"] else "#d62728",
+                    ls="-" if b["observable"] else "--", lw=1.2 if b is not target else 2.5)  # fmt: skip
+        preds = [p for p in res[name].get(tok, []) if p["detection_score"] >= 0.3]
+        for corners in box_corners_bev(boxes(preds)):
+            poly = np.vstack([corners, corners[:1]])
+            ax.plot(poly[:, 0], poly[:, 1], color="#1f77b4", lw=1.0)
+        ax.add_patch(plt.Rectangle((-2.04, -0.93), 4.08, 1.85, color="k"))
+        ax.set_xlim(-40, 40)
+        ax.set_ylim(-40, 40)
+        ax.set_aspect("equal")
+        ax.set_title(f"{title}: predictions (score >= 0.3) in blue", fontsize=9)
+    fig.suptitle(f"sample {tok[:8]}: GT observable green, unobservable red dashed (the thick one hidden for "
+                 f"{target['unobs_duration']:.1f} s)", fontsize=9)  # fmt: skip
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp.png")
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    os.replace(tmp, out)
+    return out
+
+
+def write_report(work: Path, stats: dict, quality: dict, tol: dict, metrics: dict[str, dict], sources: dict[str, str],
+                 timings: dict[str, float], gt: dict) -> Path:  # fmt: skip
+    """Write ``WORK/report.html`` (atomically); figures are PNGs beside it."""
+    figs = work / "figures"
+    qual = qualitative(work, gt, figs / "qualitative.png")
+    img = []
+    for name, caption in (("qualitative.png", "An occluded actor: the baseline drops it, BeyondSight keeps it"),
+                          ("scene.png", "A validation scene of nuScenes-Permanence (boxes by provenance)"),
+                          ("occlusion_stats.png", "Occlusion statistics"),
+                          ("error_growth.png", "Reconstruction error growth with the fitted 90 % tolerance")):  # fmt: skip
+        if (figs / name).exists() and (name != "qualitative.png" or qual):
+            img.append(
+                f"<figure><img src='figures/{name}'><figcaption>{html.escape(caption)}</figcaption></figure>"
+            )
+    src = "".join(f"<li>{html.escape(NAMES.get(n, n))}: {html.escape(s)}</li>" for n, s in sources.items())
+    tim = ", ".join(f"{k} {v:.0f} s" for k, v in timings.items())
+    body = (
+        "<h1>BeyondSight demo report</h1>"
+        f"<p>Models: <ul>{src}</ul></p><p class='note'>Timings: {html.escape(tim)}</p>"
+        + _planning(metrics) + _perception(metrics) + _observability(metrics) + _ablation(metrics) + _occlusion(metrics)
+        + _quality(quality) + _coefficients(tol) + _stats(stats) + "".join(img)
+    )  # fmt: skip
+    style = ("body{font-family:sans-serif;max-width:1200px;margin:2em auto;color:#222}table{border-collapse:collapse;margin:.5em 0}"
+             "td,th{border:1px solid #ccc;padding:3px 8px;text-align:right}td:first-child,th:first-child{text-align:left}"
+             "th{background:#f0f0f0}.note{color:#666;font-size:90%}img{max-width:100%}h2{margin-top:1.5em}")  # fmt: skip
+    page = f"<!doctype html><html><head><meta charset='utf-8'><title>BeyondSight report</title><style>{style}</style></head><body>{body}</body></html>"
+    out = work / "report.html"
+    tmp = out.with_name(".report.html.tmp")
+    tmp.write_text(page, encoding="utf-8")
+    os.replace(tmp, out)
+    return out

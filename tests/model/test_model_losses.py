@@ -1,0 +1,136 @@
+"""Hungarian matching, focal and box losses, winner-takes-all motion and plan losses."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from beyondsight.model.anchors import encode_boxes
+from beyondsight.model.batch import DetOutput
+from beyondsight.model.config import LossConfig
+from beyondsight.model.losses import (
+    Targets,
+    detection_loss,
+    focal_cost,
+    hungarian,
+    match,
+    observability_loss,
+    planning_loss,
+    select_targets,
+    sigmoid_focal,
+    winner_takes_all,
+)
+
+CFG = LossConfig()
+
+
+def test_hungarian_assignment_on_a_hand_built_cost() -> None:
+    cost = torch.tensor([[1.0, 2.0, 9.0], [2.0, 9.0, 9.0], [9.0, 9.0, 3.0], [9.0, 9.0, 9.0]])
+    rows, cols = hungarian(cost)
+    # greedy would take (0, 0) first and pay 1 + 3 + 9; the optimum pays 2 + 2 + 3; query 3 stays unmatched
+    assert sorted(zip(rows.tolist(), cols.tolist(), strict=True)) == [(0, 1), (1, 0), (2, 2)]
+    assert hungarian(torch.zeros(5, 0))[0].numel() == 0
+
+
+def test_focal_cost_prefers_confident_correct_class() -> None:
+    logits = torch.tensor([[5.0, -5.0], [-5.0, 5.0]])
+    c = focal_cost(logits, torch.tensor([0, 1]), 0.25, 2.0)
+    assert c[0, 0] < c[1, 0] and c[1, 1] < c[0, 1]
+
+
+def test_sigmoid_focal_matches_its_formula() -> None:
+    x, t = torch.tensor([0.3, -1.2]), torch.tensor([1.0, 0.0])
+    p = torch.sigmoid(x)
+    ref = -0.25 * (1 - p[0]) ** 2 * torch.log(p[0]) - 0.75 * p[1] ** 2 * torch.log(1 - p[1])
+    torch.testing.assert_close(sigmoid_focal(x, t, 0.25, 2.0), ref)
+
+
+def _det(boxes: torch.Tensor, labels: torch.Tensor, n_extra: int = 3) -> tuple[DetOutput, Targets]:
+    m = len(boxes)
+    anchor = torch.cat([encode_boxes(boxes), torch.zeros(n_extra, 11)])[None]
+    anchor[0, m:, :2] = 40.0
+    cls = torch.full((1, m + n_extra, 10), -8.0)
+    cls[0, torch.arange(m), labels] = 8.0
+    quality = torch.full((1, m + n_extra, 2), 8.0)
+    det = DetOutput(cls=cls, anchor=anchor, feature=torch.zeros(1, m + n_extra, 4), quality=quality)
+    return det, Targets(
+        boxes=boxes, labels=labels, observable=torch.ones(m, dtype=torch.bool), index=torch.arange(m)
+    )
+
+
+def test_matching_pairs_each_gt_with_its_own_prediction_and_perfect_boxes_cost_nothing() -> None:
+    boxes = torch.tensor(
+        [[5.0, 1.0, 0.0, 2.0, 4.0, 1.5, 0.2, 1.0, 0.0], [-3.0, 8.0, 0.0, 0.7, 0.7, 1.8, 1.0, 0.0, 0.0]]
+    )
+    det, tgt = _det(boxes, torch.tensor([0, 5]))
+    det.anchor = det.anchor[:, [1, 0, 2, 3, 4]]
+    det.cls = det.cls[:, [1, 0, 2, 3, 4]]
+    ((qi, ti),) = match(det, [tgt], CFG)
+    assert sorted(zip(ti.tolist(), qi.tolist(), strict=True)) == [(0, 1), (1, 0)]
+    loss = detection_loss(det, [tgt], [(qi, ti)], CFG)
+    assert loss["box"].item() < 1e-5
+    assert loss["cls"].item() < 1e-3
+    assert set(loss) == {"cls", "box", "cns", "yns"}
+
+
+def test_box_loss_ignores_traffic_cone_yaw() -> None:
+    boxes = torch.tensor([[5.0, 1.0, 0.0, 0.4, 0.4, 0.8, 0.0, 0.0, 0.0]])
+    det, tgt = _det(boxes, torch.tensor([8]), n_extra=0)
+    rotated = det.anchor.clone()
+    rotated[0, 0, 6:8] = torch.tensor([math.sin(1.0), math.cos(1.0)])
+    det.anchor = rotated
+    loss = detection_loss(det, [tgt], [(torch.tensor([0]), torch.tensor([0]))], CFG)
+    assert loss["box"].item() < 1e-6
+
+
+def test_observable_targets_exclude_unobservable_and_far_gt() -> None:
+    boxes = [
+        torch.tensor(
+            [[1.0, 0, 0, 1, 1, 1, 0, 0, 0], [2.0, 0, 0, 1, 1, 1, 0, 0, 0], [60.0, 0, 0, 1, 1, 1, 0, 0, 0]]
+        )
+    ]
+    labels = [torch.tensor([0, 1, 2])]
+    obs = [torch.tensor([True, False, True])]
+    assert select_targets(boxes, labels, obs, True)[0].index.tolist() == [0]
+    assert select_targets(boxes, labels, obs, False)[0].index.tolist() == [0, 1]
+
+
+def test_observability_bce_uses_matched_queries_only() -> None:
+    logits = torch.tensor([[10.0, -10.0, 0.0]])
+    tgt = Targets(
+        torch.zeros(2, 9), torch.zeros(2, dtype=torch.long), torch.tensor([True, False]), torch.arange(2)
+    )
+    loss = observability_loss(logits, [tgt], [(torch.tensor([0, 1]), torch.tensor([0, 1]))], 1.0)
+    assert loss.item() < 1e-3
+
+
+def test_winner_takes_all_regresses_the_nearest_mode_only() -> None:
+    target = torch.stack([torch.linspace(1, 6, 6), torch.zeros(6)], -1)[None]
+    near = target[:, None] + 0.1
+    far = target[:, None] + 10.0
+    pred = torch.cat([far, near], dim=1)
+    scores = torch.zeros(1, 2)
+    mask = torch.ones(1, 6, dtype=torch.bool)
+    lc, lr = winner_takes_all(pred, target, mask, scores, 1.0, 1.0, CFG)
+    torch.testing.assert_close(lr, torch.tensor(0.2))  # |0.1| on x and y, mean over 6 steps
+    assert lc > 0
+    lc2, _ = winner_takes_all(pred, target, mask, torch.tensor([[-5.0, 5.0]]), 1.0, 1.0, CFG)
+    assert lc2 < lc
+
+
+def test_planning_loss_uses_the_command_modes() -> None:
+    plan_reg = torch.zeros(1, 3, 2, 6, 2)
+    plan_reg[0, 1, 0] = 5.0
+    ego_future = torch.full((1, 6, 2), 5.0)
+    loss = planning_loss(
+        torch.zeros(1, 3, 2),
+        plan_reg,
+        torch.zeros(1, 6),
+        torch.tensor([1]),
+        ego_future,
+        torch.ones(1, 6, dtype=torch.bool),
+        torch.zeros(1, 6),
+        CFG,
+    )
+    assert loss["plan_reg"].item() == 0.0 and loss["ego_status"].item() == 0.0

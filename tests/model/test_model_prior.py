@@ -1,0 +1,130 @@
+"""Temporal Prior Decoder and Posterior Fusion Decoder."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+
+from beyondsight.model import Batch, build_model
+from beyondsight.model.anchors import AnchorEncoder, encode_boxes
+from beyondsight.model.batch import DetOutput
+from beyondsight.model.config import BEVConfig, preset
+from beyondsight.model.fusion import PosteriorFusionDecoder, select_proposals
+from beyondsight.model.instance_bank import TemporalState
+from beyondsight.model.prior import TemporalPriorDecoder, position_at
+
+TINY = dict(
+    embed_dims=32,
+    num_heads=2,
+    num_groups=2,
+    num_anchors=24,
+    num_temp_instances=12,
+    num_decoder_layers=2,
+    bev=BEVConfig(point_cloud_range=(-25.6, -25.6, -3.0, 25.6, 25.6, 5.0), grid=(32, 32), channels=(8, 16)),
+    prior_ffn_dims=32,
+    fusion_ffn_dims=32,
+    num_motion_blocks=1,
+    num_det_keys=8,
+    num_decode=10,
+)
+
+
+def _batch(b: int, seed: int, scene_start: bool) -> Batch:
+    g = torch.Generator().manual_seed(seed)
+    pts = [
+        torch.cat([torch.rand(400, 2, generator=g) * 40 - 20, torch.rand(400, 3, generator=g)], 1)
+        for _ in range(b)
+    ]
+    return Batch(
+        prev_to_cur=torch.eye(4).expand(b, 4, 4).clone(),
+        dt=torch.full((b,), 0.5),
+        scene_start=torch.full((b,), scene_start),
+        ego_status=torch.zeros(b, 6),
+        command=torch.full((b,), 2),
+        points=pts,
+    )
+
+
+def test_position_at_interpolates_along_the_forecast() -> None:
+    anchor = torch.zeros(1, 1, 11)
+    anchor[..., 2] = 0.7
+    traj = torch.tensor([[[[1.0, 0.0], [3.0, 1.0], [6.0, 2.0]]]])
+    pos = position_at(anchor, traj, torch.tensor([0.25]))
+    torch.testing.assert_close(pos, torch.tensor([[[0.5, 0.0, 0.7]]]))
+    torch.testing.assert_close(
+        position_at(anchor, traj, torch.tensor([0.75]))[..., :2], torch.tensor([[[2.0, 0.5]]])
+    )
+    torch.testing.assert_close(
+        position_at(anchor, traj, torch.tensor([9.0]))[..., :2], torch.tensor([[[6.0, 2.0]]])
+    )
+
+
+def test_prior_moves_actors_by_their_forecast_and_the_ego_motion() -> None:
+    torch.manual_seed(0)
+    cfg = preset("sim-small", **TINY)
+    prior, enc = TemporalPriorDecoder(cfg), AnchorEncoder(cfg.embed_dims)
+    s = TemporalState.empty(1, 12, 32, 2, torch.device("cpu"))
+    s.anchor[:] = encode_boxes(torch.tensor([[5.0, 0.0, 0.0, 2.0, 4.0, 1.5, 0.0, 0.0, 0.0]]))
+    s.motion_traj = torch.tensor([6.0, 0.0]).expand(1, 12, 12, 2).clone()  # 1 m ahead after 0.5 s
+    s.motion_query = torch.zeros(1, 12, 32)
+    shift = torch.eye(4)
+    shift[0, 3] = -1.0  # the ego drove 1 m forward
+    # the head's residual is learned; with it zeroed, the prior's centre is the moved anchor
+    for p in prior.head.reg[-1].parameters():
+        torch.nn.init.zeros_(p)
+    out = prior(s, shift[None], torch.tensor([0.5]), enc)
+    assert out.cls.shape == (1, 12, 10) and out.feature.shape == (1, 12, 32)
+    torch.testing.assert_close(out.anchor[0, :, 0], torch.full((12,), 5.0))
+
+
+def test_query_only_prior_never_reads_bev_features() -> None:
+    torch.manual_seed(0)
+    model = build_model("sim-small", **TINY).eval()
+    with torch.no_grad():
+        _, state = model(_batch(2, 0, scene_start=True), None)
+        a, _ = model(_batch(2, 1, scene_start=False), state)
+        b, _ = model(_batch(2, 2, scene_start=False), state)  # other points, same history
+    assert a.prior is not None and b.prior is not None
+    torch.testing.assert_close(a.prior.cls, b.prior.cls, rtol=0, atol=0)
+    torch.testing.assert_close(a.prior.anchor, b.prior.anchor, rtol=0, atol=0)
+    torch.testing.assert_close(a.prior.feature, b.prior.feature, rtol=0, atol=0)
+    assert not torch.equal(a.obs_layers[-1].cls, b.obs_layers[-1].cls)  # the observation does read them
+
+
+def test_fusion_keeps_the_more_confident_proposal_per_propagated_actor() -> None:
+    b, k, n, d = 1, 2, 4, 3
+    prior = DetOutput(
+        cls=torch.tensor([[[3.0, -9.0], [-3.0, -9.0]]]),
+        anchor=torch.full((b, k, 11), 1.0),
+        feature=torch.full((b, k, d), 1.0),
+    )
+    obs = DetOutput(
+        cls=torch.tensor([[[0.0, -9.0], [0.0, -9.0], [5.0, -9.0], [5.0, -9.0]]]),
+        anchor=torch.full((b, n, 11), 2.0),
+        feature=torch.full((b, n, d), 2.0),
+    )
+    feature, anchor, take = select_proposals(prior, obs, torch.tensor([True]))
+    assert take.tolist() == [[True, False]]
+    assert feature[0, :, 0].tolist() == [1.0, 2.0, 2.0, 2.0]
+    assert anchor[0, :, 0].tolist() == [1.0, 2.0, 2.0, 2.0]
+    _, _, take = select_proposals(prior, obs, torch.tensor([False]))
+    assert not bool(take.any())  # no history: the observation stands
+
+
+def test_fusion_decoder_outputs_the_posterior_and_observability() -> None:
+    torch.manual_seed(0)
+    cfg = preset("sim-small", **TINY)
+    fusion, enc = PosteriorFusionDecoder(cfg), AnchorEncoder(32)
+    obs = DetOutput(cls=torch.randn(2, 24, 10), anchor=torch.randn(2, 24, 11), feature=torch.randn(2, 24, 32))
+    prior = DetOutput(
+        cls=torch.randn(2, 12, 10), anchor=torch.randn(2, 12, 11), feature=torch.randn(2, 12, 32)
+    )
+    post, logit, take = fusion(prior, obs, torch.tensor([True, False]), enc, torch.full((2,), 0.5))
+    assert post.cls.shape == (2, 24, 10) and post.quality is not None and post.quality.shape == (2, 24, 2)
+    assert logit is not None and logit.shape == (2, 24)
+    assert take is not None and not bool(take[1].any())
+    no_head = PosteriorFusionDecoder(
+        dataclasses.replace(cfg, observability_head=False, posterior_fusion=True)
+    )
+    assert no_head(None, obs, torch.tensor([False, False]), enc, torch.full((2,), 0.5))[1] is None

@@ -1,0 +1,37 @@
+"""The end-to-end demo on a tiny configuration: every step runs, every artefact is written."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from beyondsight.demo import DemoConfig, demo
+
+TINY = {
+    "embed_dims": 32, "num_heads": 2, "num_anchors": 32, "num_decoder_layers": 2, "num_temp_instances": 16,
+    "num_decode": 20, "num_det_keys": 8, "prior_ffn_dims": 32, "fusion_ffn_dims": 32,
+    "bev": {"grid": [32, 32], "channels": [16, 32]},
+}  # fmt: skip
+
+
+def test_demo_quick_end_to_end(tmp_path: Path) -> None:
+    logs: list[str] = []
+    cfg = DemoConfig(
+        scenes=3, n_keyframes=6, max_steps=1, stage1_epochs=1, stage2_epochs=1, model_overrides=TINY
+    )
+    report = demo(tmp_path / "w", cfg, retrain=True, log=logs.append)
+    work = tmp_path / "w"
+    assert report == work / "report.html"
+    page = report.read_text()
+    for title in ("Open-loop planning", "Observability-conditioned (unobs)", "Label quality", "Adaptive matching",
+                  "Object permanence by occlusion duration", "Ablation"):  # fmt: skip
+        assert title in page
+    for name in ("baseline-standard", "baseline-permanence", "beyondsight"):
+        m = json.loads((work / name / "metrics.json").read_text())
+        assert {"nuscenes", "obs", "unobs", "all"} <= set(m["detection"])
+        assert "trained in this run" in page
+    assert (work / "tolerance.json").exists() and (work / "figures" / "occlusion_stats.png").exists()
+    # a re-run resumes: nothing is simulated or trained again
+    logs.clear()
+    demo(work, cfg, log=logs.append)
+    assert not any(line.startswith(("[demo] simulate", "[demo] train")) for line in logs)

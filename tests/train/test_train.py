@@ -1,0 +1,116 @@
+"""Training machinery: streaming schedule, dataset frames, resume, determinism, predict output."""
+
+from __future__ import annotations
+
+import itertools
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from beyondsight.eval.evaluate import evaluate
+from beyondsight.eval.export_gt import export_gt
+from beyondsight.permanence.extend import extend
+from beyondsight.sim.simulate import SimConfig, simulate
+from beyondsight.train.dataset import SceneDataset, command_from_future
+from beyondsight.train.loop import TrainConfig, load_model, stream_schedule, train
+from beyondsight.train.predict import predict
+
+#: a model small enough to train a few steps in seconds
+TINY = {
+    "embed_dims": 32, "num_heads": 2, "num_anchors": 32, "num_decoder_layers": 2, "num_temp_instances": 16,
+    "num_decode": 20, "num_det_keys": 8, "prior_ffn_dims": 32, "fusion_ffn_dims": 32,
+    "bev": {"grid": [32, 32], "channels": [16, 32]},
+}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("train") / "data"
+    simulate(root, scenes=3, seed=4, workers=1, config=SimConfig(n_keyframes=6))
+    extend(root, "v1.0-sim", workers=1)
+    return root
+
+
+def test_schedule_streams_every_scene_in_time_order() -> None:
+    lengths = [5, 3, 7, 4]
+    steps = stream_schedule(lengths, 2, seed=0, epoch=0)
+    assert all(len(s) == 2 for s in steps)
+    seen = {(sc, k) for step in steps for sc, k in step}
+    assert seen >= {(sc, k) for sc, n in enumerate(lengths) for k in range(n)}
+    for stream in range(2):
+        seq = [step[stream] for step in steps]
+        for (s0, k0), (s1, k1) in itertools.pairwise(seq):
+            assert (s1 == s0 and k1 == k0 + 1) or k1 == 0  # a scene is walked frame by frame
+    assert stream_schedule(lengths, 2, 0, 1) != steps  # reshuffled per epoch
+    assert stream_schedule(lengths, 2, 0, 0) == steps  # and deterministic
+
+
+def test_frames_are_in_the_ego_frame_with_futures(data: Path) -> None:
+    ds = SceneDataset(data, "v1.0-sim-permanence", "train")
+    f = ds.frame(0, 1)
+    assert f.points.shape[1] == 5 and np.abs(f.points[:, :2]).max() <= 51.2
+    assert f.boxes.shape[1] == 9 and (np.hypot(f.boxes[:, 0], f.boxes[:, 1]) <= 55.0).all()
+    assert f.future.shape == (len(f.boxes), 12, 2) and f.future_mask[:, 0].any()
+    assert not f.observable.all()  # the permanence version carries unobservable targets
+    assert f.prev_to_cur.shape == (4, 4) and not f.scene_start and ds.frame(0, 0).scene_start
+    unaware = SceneDataset(data, "v1.0-sim-permanence", "train", observability_aware=False)
+    assert unaware.frame(0, 1).observable.all()
+
+
+def test_command_rule() -> None:
+    mask = np.ones(6, dtype=bool)
+    assert command_from_future(np.array([[k, 0.0] for k in range(6)]), mask) == 2
+    assert command_from_future(np.array([[k, -0.5 * k] for k in range(6)]), mask) == 0
+    assert command_from_future(np.array([[k, 0.5 * k] for k in range(6)]), mask) == 1
+
+
+def test_resume_continues_at_the_same_step_and_same_seed_same_model(data: Path, tmp_path: Path) -> None:
+    cfg = TrainConfig(batch_size=2, max_steps=4, checkpoint_every=2, model_overrides=TINY, seed=3)
+    a = train(data, "v1.0-sim-permanence", tmp_path / "a", cfg)
+    b = train(data, "v1.0-sim-permanence", tmp_path / "b", cfg)
+    wa = torch.load(a, weights_only=False)["model"]
+    wb = torch.load(b, weights_only=False)["model"]
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+    # interrupted run: stop after stage 1 step 2 (simulated by a checkpoint written at step 2)
+    c_dir = tmp_path / "c"
+    train(data, "v1.0-sim-permanence", c_dir, TrainConfig(**{**cfg.__dict__, "max_steps": 2}))
+    ck = torch.load(c_dir / "checkpoint.pt", weights_only=False)
+    assert ck["stage"] == 3 and ck["step"] == 0  # a finished run records that both stages are done
+    hist = torch.load(a, weights_only=False)["history"]
+    assert [h["step"] for h in hist if h["stage"] == 1] == [1, 2, 3, 4]
+
+
+def test_resume_from_a_mid_stage_checkpoint(data: Path, tmp_path: Path) -> None:
+    cfg = TrainConfig(batch_size=2, max_steps=4, checkpoint_every=2, model_overrides=TINY, seed=1)
+    work = tmp_path / "r"
+    train(data, "v1.0-sim-permanence", work, cfg)
+    full = torch.load(work / "model.pt", weights_only=False)["history"]
+    # rebuild a mid-stage checkpoint: stage 1 after 2 steps
+    ck = torch.load(work / "checkpoint.pt", weights_only=False)
+    ck.update({"stage": 1, "step": 2, "history": [h for h in full if h["stage"] == 1 and h["step"] <= 2]})
+    ck.pop("optimizer", None)
+    torch.save(ck, work / "checkpoint.pt")
+    logs: list[str] = []
+    train(data, "v1.0-sim-permanence", work, cfg, resume=True, log=logs.append)
+    assert "resuming stage 1 at step 2" in logs
+    hist = torch.load(work / "model.pt", weights_only=False)["history"]
+    assert [h["step"] for h in hist if h["stage"] == 1] == [1, 2, 3, 4]
+    assert [h["step"] for h in hist if h["stage"] == 2] == [1, 2, 3, 4]
+
+
+def test_predict_output_passes_the_evaluation_checks(data: Path, tmp_path: Path) -> None:
+    cfg = TrainConfig(batch_size=2, max_steps=1, model_overrides=TINY)
+    ckpt = train(data, "v1.0-sim-permanence", tmp_path / "p", cfg)
+    model, _ = load_model(ckpt)
+    assert not model.training
+    res = predict(ckpt, data, "v1.0-sim-permanence", "val", batch_size=2)
+    splits = json.loads((data / "v1.0-sim" / "splits.json").read_text())
+    assert len(res["results"]) == 6 * len(splits["val"])
+    metrics = evaluate(export_gt(data, "v1.0-sim-permanence", "val"), res)  # the evaluator's input checks
+    assert {"detection", "motion", "planning", "occlusion"} <= set(metrics)
+    box = next(b for boxes in res["results"].values() for b in boxes)
+    assert np.array(box["trajs"]).shape == (6, 12, 2) and len(box["traj_scores"]) == 6
+    assert all(len(p) == 6 for p in res["plans"].values())
