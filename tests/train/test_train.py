@@ -114,3 +114,22 @@ def test_predict_output_passes_the_evaluation_checks(data: Path, tmp_path: Path)
     box = next(b for boxes in res["results"].values() for b in boxes)
     assert np.array(box["trajs"]).shape == (6, 12, 2) and len(box["traj_scores"]) == 6
     assert all(len(p) == 6 for p in res["plans"].values())
+
+
+def test_exported_checkpoint_is_half_precision_and_loads(data: Path, tmp_path: Path) -> None:
+    from beyondsight.train.loop import export_checkpoint
+
+    ckpt = train(
+        data,
+        "v1.0-sim-permanence",
+        tmp_path / "e",
+        TrainConfig(batch_size=2, max_steps=1, model_overrides=TINY),
+    )
+    small = export_checkpoint(ckpt, tmp_path / "c" / "model.pt", {"scenes": 3})
+    assert small.stat().st_size < 0.6 * ckpt.stat().st_size
+    assert json.loads((tmp_path / "c" / "meta.json").read_text()) == {"scenes": 3}
+    model, _ = load_model(small)
+    full, _ = load_model(ckpt)
+    for (k, a), b in zip(model.state_dict().items(), full.state_dict().values(), strict=True):
+        assert a.dtype == b.dtype, k
+        assert torch.allclose(a, b, atol=1e-2, rtol=1e-2), k

@@ -363,3 +363,27 @@ def load_model(checkpoint: str | os.PathLike[str], device: str = "cpu") -> tuple
     model.load_state_dict(payload["model"])
     model.to(device).eval()
     return model, cfg
+
+
+def export_checkpoint(src: str | os.PathLike[str], dst: str | os.PathLike[str], meta: dict) -> Path:
+    """A compact copy of ``model.pt`` for committing: fp16 weights, the configs, no loss history.
+
+    ``meta`` (what data it was trained on, the command) is written beside it as ``meta.json``;
+    `load_model` reads the fp16 weights back into the fp32 model.
+    """
+    payload = torch.load(src, map_location="cpu", weights_only=False)
+    slim = {
+        "model": {k: (v.half() if v.is_floating_point() else v) for k, v in payload["model"].items()},
+        "config": payload["config"],
+        "model_config": payload.get("model_config"),
+        "seconds": payload.get("seconds"),
+        "steps_per_epoch": payload.get("steps_per_epoch"),
+        "final_losses": payload.get("history", [])[-1:] if payload.get("history") else [],
+    }
+    dst = Path(dst)
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    _save(dst, slim)
+    tmp = dst.with_name(".meta.json.tmp")
+    tmp.write_text(json.dumps(meta, indent=1))
+    os.replace(tmp, dst.with_name("meta.json"))
+    return dst
