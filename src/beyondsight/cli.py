@@ -88,14 +88,9 @@ def _run_extend(args: argparse.Namespace) -> None:
 
 
 def _write_json(obj: dict, path: str) -> None:
-    import os
-    from pathlib import Path
+    from .core.io import write_json_atomic
 
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp")
-    tmp.write_text(json.dumps(obj, indent=1, allow_nan=False))
-    os.replace(tmp, out)
+    write_json_atomic(path, obj, indent=1)
 
 
 def _add_validate(sub: argparse._SubParsersAction) -> None:

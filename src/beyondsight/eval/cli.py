@@ -8,29 +8,10 @@ interrupted run never leaves a half-written gt.json or metrics.json. Bad input i
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import tempfile
-from pathlib import Path
 from typing import Any
 
 from beyondsight.core.errors import BeyondSightError
-
-
-def write_json_atomic(obj: Any, path: str | os.PathLike[str]) -> Path:
-    """Write ``obj`` as JSON to ``path`` via a temporary file in the same folder and `os.replace`."""
-    out = Path(path)
-    out.absolute().parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.tmp-", dir=out.absolute().parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            json.dump(obj, f, allow_nan=False)
-        os.replace(tmp, out)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return out
+from beyondsight.core.io import write_json_atomic
 
 
 def _run_export_gt(args: argparse.Namespace) -> None:
@@ -38,7 +19,7 @@ def _run_export_gt(args: argparse.Namespace) -> None:
     from beyondsight.eval.export_gt import export_gt
 
     gt = export_gt(args.dataroot, args.version, args.split)
-    out = write_json_atomic(json_safe(gt), args.out)
+    out = write_json_atomic(args.out, json_safe(gt))
     m = gt["meta"]
     print(f"wrote {out} ({m['num_samples']} samples, {m['num_boxes']} boxes, split {args.split})")
 
@@ -57,7 +38,7 @@ def _run_evaluate(args: argparse.Namespace) -> None:
     except EvalInputError as e:
         raise BeyondSightError(str(e)) from None
     print(format_tables(metrics), end="")
-    out = write_json_atomic(metrics, args.out)
+    out = write_json_atomic(args.out, metrics)
     print(f"wrote {out}")
 
 

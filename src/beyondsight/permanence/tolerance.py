@@ -18,7 +18,6 @@ pairs (or too few to fit) keeps the paper's coefficients, and says so.
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +27,7 @@ from scipy.optimize import linprog
 
 from ..core.constants import PAPER_TOLERANCE
 from ..core.geometry import NDArrayFloat
+from ..core.io import write_json_atomic
 
 QUANTILE = 0.9
 FIT_GROUPS = ("vehicle", "cyclist", "pedestrian")
@@ -128,12 +128,7 @@ def fit_tolerance_pairs(pairs: Pairs, tau: float = QUANTILE) -> dict:
 
 def write_tolerance(result: dict, path: str | os.PathLike[str]) -> Path:
     """Write tolerance.json atomically (temp file, then rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(result, indent=1))
-    os.replace(tmp, path)
-    return path
+    return write_json_atomic(path, result, indent=1)
 
 
 def format_coefficients(result: dict) -> str:

@@ -18,6 +18,7 @@ import torch
 
 from ..core.classes import DETECTION_NAMES
 from ..core.geometry import yaw_to_quaternion
+from ..core.io import write_text_atomic
 from .dataset import Frame, SceneDataset
 from .loop import ABLATIONS, collate, load_model
 
@@ -124,9 +125,4 @@ def predict(
 
 def write_results(results: dict, out: str | os.PathLike[str]) -> Path:
     """Write results.json atomically."""
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp")
-    tmp.write_text(json.dumps(results))
-    os.replace(tmp, out)
-    return out
+    return write_text_atomic(out, json.dumps(results))

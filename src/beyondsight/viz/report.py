@@ -11,12 +11,12 @@ from __future__ import annotations
 
 import html
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 
 from ..core.geometry import box_corners_bev, quaternion_to_yaw
+from ..core.io import save_figure_atomic, write_text_atomic
 
 NAMES = {
     "baseline-standard": "SparseDrive (standard annotations)",
@@ -244,11 +244,7 @@ def qualitative(work: Path, gt: dict, out: Path) -> Path | None:
     fig.suptitle(f"sample {tok[:8]}: GT observable green, unobservable red dashed (the thick one hidden for "
                  f"{target['unobs_duration']:.1f} s)", fontsize=9)  # fmt: skip
     fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp.png")
-    fig.savefig(tmp, dpi=100)
-    plt.close(fig)
-    os.replace(tmp, out)
+    save_figure_atomic(fig, out, dpi=100)
     return out
 
 
@@ -278,8 +274,4 @@ def write_report(work: Path, stats: dict, quality: dict, tol: dict, metrics: dic
              "td,th{border:1px solid #ccc;padding:3px 8px;text-align:right}td:first-child,th:first-child{text-align:left}"
              "th{background:#f0f0f0}.note{color:#666;font-size:90%}img{max-width:100%}h2{margin-top:1.5em}")  # fmt: skip
     page = f"<!doctype html><html><head><meta charset='utf-8'><title>BeyondSight report</title><style>{style}</style></head><body>{body}</body></html>"
-    out = work / "report.html"
-    tmp = out.with_name(".report.html.tmp")
-    tmp.write_text(page, encoding="utf-8")
-    os.replace(tmp, out)
-    return out
+    return write_text_atomic(work / "report.html", page)

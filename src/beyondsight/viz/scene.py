@@ -17,6 +17,7 @@ import numpy as np
 
 from ..core.errors import BeyondSightError
 from ..core.geometry import box_corners_bev, global_to_ego, quaternion_to_yaw, se3_matrix, transform_points
+from ..core.io import save_figure_atomic
 from ..nuscenes.reader import load_nuscenes
 
 PROVENANCE_COLORS = {
@@ -158,10 +159,5 @@ def plot_scene(
     handles.append(plt.Line2D([], [], color=HIDDEN_COLOR, ls="--", label="hidden truth (not annotated)"))
     fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0.04, 1, 1))
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, out)
+    out = save_figure_atomic(fig, out)
     return out

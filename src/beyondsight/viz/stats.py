@@ -14,18 +14,11 @@ from pathlib import Path
 import numpy as np
 
 from ..core.geometry import NDArrayFloat
+from ..core.io import save_figure_atomic
 
 
 def _save(fig, out: str | os.PathLike[str]) -> Path:
-    import matplotlib.pyplot as plt
-
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, out)
-    return out
+    return save_figure_atomic(fig, out)
 
 
 def error_growth(t: NDArrayFloat, v: NDArrayFloat, a: NDArrayFloat, group: np.ndarray, error: NDArrayFloat,
