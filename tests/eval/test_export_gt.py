@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 from beyondsight.cli import main
+from beyondsight.core.ego import COMMAND_LEFT, COMMAND_RIGHT, COMMAND_STRAIGHT
+from beyondsight.core.ego import driving_command as _command
 from beyondsight.core.geometry import quaternion_to_yaw
 from beyondsight.eval import evaluate, export_gt
-from beyondsight.eval.export_gt import COMMAND_LEFT, COMMAND_RIGHT, COMMAND_STRAIGHT, _command
 from beyondsight.nuscenes.writer import write_version
 from beyondsight.sim import SimConfig, simulate
 

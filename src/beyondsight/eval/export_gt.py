@@ -39,6 +39,7 @@ import numpy as np
 import numpy.typing as npt
 
 from beyondsight.core.classes import CATEGORY_TO_DETECTION
+from beyondsight.core.ego import driving_command
 from beyondsight.core.geometry import quaternion_to_yaw
 from beyondsight.eval.inputs import TRAJ_STEPS
 from beyondsight.nuscenes.reader import annotation_velocities, load_nuscenes, load_splits, scene_samples
@@ -54,10 +55,8 @@ PERMANENCE_FIELDS: Final[tuple[str, ...]] = (
     "last_obs_speed",
     "last_obs_accel",
 )
-#: ego future steps (3 s at 2 Hz) and the command rule (SparseDrive): lateral offset at 3 s (m).
+#: ego future steps (3 s at 2 Hz; the command rule is `core.ego.driving_command`).
 EGO_FUTURE_STEPS: Final[int] = 6
-COMMAND_LATERAL: Final[float] = 2.0
-COMMAND_RIGHT, COMMAND_LEFT, COMMAND_STRAIGHT = 0, 1, 2
 BIKE_RACK_CATEGORY: Final[str] = "static_object.bicycle_rack"
 #: the folder-name suffix of a permanence version (DESIGN §3.2).
 PERMANENCE_SUFFIX: Final[str] = "-permanence"
@@ -91,18 +90,6 @@ def _permanence(anns: list[dict], num_pts: NDArrayInt) -> tuple[dict[str, list[A
         "last_obs_speed": zeros,
         "last_obs_accel": zeros,
     }, False
-
-
-def _command(ego_future: NDArrayFloat, mask: npt.NDArray[np.bool_]) -> int:
-    valid = np.flatnonzero(mask)
-    if valid.size == 0:
-        return COMMAND_STRAIGHT
-    y = ego_future[valid[-1], 1]
-    if y <= -COMMAND_LATERAL:
-        return COMMAND_RIGHT
-    if y >= COMMAND_LATERAL:
-        return COMMAND_LEFT
-    return COMMAND_STRAIGHT
 
 
 def _splits(dataroot: str | os.PathLike[str], version: str) -> dict[str, list[str]]:
@@ -204,7 +191,7 @@ def export_gt(dataroot: str | os.PathLike[str], version: str, split: str) -> dic
             "ego_rotation": ego_q[i].tolist(),
             "ego_future": _null_xy(ego_fut[i], ego_mask[i]),
             "ego_future_mask": ego_mask[i].tolist(),
-            "command": _command(ego_fut[i], ego_mask[i]),
+            "command": driving_command(ego_fut[i], ego_mask[i]),
             "boxes": [],
             "bike_racks": [],
         }

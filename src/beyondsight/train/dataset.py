@@ -24,6 +24,7 @@ import numpy as np
 
 from ..core.classes import DETECTION_NAMES, category_to_detection_name
 from ..core.constants import US_PER_S
+from ..core.ego import driving_command
 from ..core.geometry import NDArrayFloat, quaternion_to_yaw, se3_inverse, se3_matrix, transform_points
 from ..nuscenes.reader import annotation_velocities, load_nuscenes, load_splits
 
@@ -70,16 +71,8 @@ class _Scene:
     ann_rows: list[np.ndarray]  # per keyframe: rows into the annotation arrays
 
 
-def command_from_future(ego_future: NDArrayFloat, mask: np.ndarray) -> int:
-    """SparseDrive's driving command from the ego position at 3 s (ego frame, x forward, y left)."""
-    if not mask.any():
-        return 2
-    lateral = ego_future[np.flatnonzero(mask)[-1], 1]
-    if lateral <= -2.0:
-        return 0  # right
-    if lateral >= 2.0:
-        return 1  # left
-    return 2  # straight
+#: the driving command of an ego future (kept under this name for the training code)
+command_from_future = driving_command
 
 
 class SceneDataset:
