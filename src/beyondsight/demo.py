@@ -48,8 +48,8 @@ class DemoConfig:
     scenes: int = 40
     n_keyframes: int = 40
     seed: int = 0
-    stage1_epochs: float = 1.5
-    stage2_epochs: float = 0.5
+    stage1_epochs: float = 3.0
+    stage2_epochs: float = 0.75
     max_steps: int | None = None
     batch_size: int = 2
     ablations: tuple[str, ...] = ()

@@ -176,8 +176,11 @@ def _stats(stats: dict) -> str:
     )
 
 
-def qualitative(work: Path, gt: dict, out: Path) -> Path | None:
-    """BEV frames where an unobservable actor is missed by the baseline and kept by BeyondSight."""
+def qualitative(work: Path, gt: dict, out: Path) -> tuple[Path, bool] | None:
+    """BEV frames where an unobservable actor is missed by the baseline and kept by BeyondSight.
+
+    Returns the figure and whether such a case exists (else the figure shows the closest one).
+    """
     paths = {n: work / n / "results.json" for n in ("baseline-permanence", "beyondsight")}
     base_std = work / "baseline-standard" / "results.json"
     if base_std.exists():
@@ -245,7 +248,7 @@ def qualitative(work: Path, gt: dict, out: Path) -> Path | None:
                  f"{target['unobs_duration']:.1f} s)", fontsize=9)  # fmt: skip
     fig.tight_layout()
     save_figure_atomic(fig, out, dpi=100)
-    return out
+    return out, best_score > 0
 
 
 def write_report(work: Path, stats: dict, quality: dict, tol: dict, metrics: dict[str, dict], sources: dict[str, str],
@@ -253,8 +256,13 @@ def write_report(work: Path, stats: dict, quality: dict, tol: dict, metrics: dic
     """Write ``WORK/report.html`` (atomically); figures are PNGs beside it."""
     figs = work / "figures"
     qual = qualitative(work, gt, figs / "qualitative.png")
+    qual_caption = (
+        "An occluded actor: the baseline drops it, BeyondSight keeps it"
+        if qual and qual[1]
+        else "No validation sample where BeyondSight keeps an occluded actor that the baseline drops; the closest case"
+    )
     img = []
-    for name, caption in (("qualitative.png", "An occluded actor: the baseline drops it, BeyondSight keeps it"),
+    for name, caption in (("qualitative.png", qual_caption),
                           ("scene.png", "A validation scene of nuScenes-Permanence (boxes by provenance)"),
                           ("occlusion_stats.png", "Occlusion statistics"),
                           ("error_growth.png", "Reconstruction error growth with the fitted 90 % tolerance")):  # fmt: skip
