@@ -4,26 +4,12 @@ from __future__ import annotations
 
 import pytest
 import torch
-from torch import nn
+from tiny_parts import TINY, TinyBackbone
 
 from beyondsight.core.classes import DETECTION_NAMES
 from beyondsight.model import Batch, BeyondSightModel, build_model, preset
-from beyondsight.model.config import BEVConfig, CameraConfig
+from beyondsight.model.config import CameraConfig
 
-TINY = dict(
-    embed_dims=32,
-    num_heads=2,
-    num_groups=2,
-    num_anchors=24,
-    num_temp_instances=12,
-    num_decoder_layers=2,
-    bev=BEVConfig(point_cloud_range=(-25.6, -25.6, -3.0, 25.6, 25.6, 5.0), grid=(32, 32), channels=(8, 16)),
-    prior_ffn_dims=32,
-    fusion_ffn_dims=32,
-    num_motion_blocks=1,
-    num_det_keys=8,
-    num_decode=10,
-)
 SWITCH_SETS = {
     "beyondsight": {},
     "baseline": {"baseline": True},
@@ -179,21 +165,6 @@ def test_config_rejects_inconsistent_switches_and_unknown_fields() -> None:
         13,
     )
     assert full.camera is not None and full.camera.image_size == (256, 704) and full.num_heads == 8
-
-
-class TinyBackbone(nn.Module):
-    out_channels = (8, 8, 8, 8)
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.stem = nn.Conv2d(3, 8, 4, 4)
-        self.down = nn.ModuleList(nn.Conv2d(8, 8, 2, 2) for _ in range(3))
-
-    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
-        out = [self.stem(x)]
-        for d in self.down:
-            out.append(d(out[-1]))
-        return out
 
 
 def _lidar2img(image_size: tuple[int, int]) -> torch.Tensor:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import torch
-from torch import nn
+from tiny_parts import TinyBackbone
 
 from beyondsight.model.config import BEVConfig, CameraConfig
 from beyondsight.model.encoders import (
@@ -63,21 +63,6 @@ def test_fpn_fuses_levels_into_equal_channels() -> None:
     fpn = FPN((4, 8), 16)
     out = fpn([torch.randn(1, 4, 8, 8), torch.randn(1, 8, 4, 4)])
     assert [tuple(o.shape) for o in out] == [(1, 16, 8, 8), (1, 16, 4, 4)]
-
-
-class TinyBackbone(nn.Module):
-    out_channels = (8, 8, 8, 8)
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.stem = nn.Conv2d(3, 8, 4, 4)
-        self.down = nn.ModuleList(nn.Conv2d(8, 8, 2, 2) for _ in range(3))
-
-    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
-        out = [self.stem(x)]
-        for d in self.down:
-            out.append(d(out[-1]))
-        return out
 
 
 def test_camera_encoder_accepts_any_backbone_and_keeps_views_apart() -> None:

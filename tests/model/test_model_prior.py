@@ -5,29 +5,15 @@ from __future__ import annotations
 import dataclasses
 
 import torch
+from tiny_parts import TINY
 
 from beyondsight.model import Batch, build_model
 from beyondsight.model.anchors import AnchorEncoder, encode_boxes
 from beyondsight.model.batch import DetOutput
-from beyondsight.model.config import BEVConfig, preset
+from beyondsight.model.config import preset
 from beyondsight.model.fusion import PosteriorFusionDecoder, select_proposals
 from beyondsight.model.instance_bank import TemporalState
 from beyondsight.model.prior import TemporalPriorDecoder, position_at
-
-TINY = dict(
-    embed_dims=32,
-    num_heads=2,
-    num_groups=2,
-    num_anchors=24,
-    num_temp_instances=12,
-    num_decoder_layers=2,
-    bev=BEVConfig(point_cloud_range=(-25.6, -25.6, -3.0, 25.6, 25.6, 5.0), grid=(32, 32), channels=(8, 16)),
-    prior_ffn_dims=32,
-    fusion_ffn_dims=32,
-    num_motion_blocks=1,
-    num_det_keys=8,
-    num_decode=10,
-)
 
 
 def _batch(b: int, seed: int, scene_start: bool) -> Batch:
