@@ -45,6 +45,7 @@ from ..nuscenes.writer import finalize_instances, validate_tables, write_version
 from . import forecast as F
 from .ctra import interpolate
 from .gaps import MAX_TERMINAL_S, KinematicState, backward_states, find_gaps, forward_states
+from .map_context import MapContext, map_context
 from .plausibility import DrivableFn, drivable_area, plausible_prefix
 
 PROVENANCES = ("observable", "zero-point", "interpolated", "extrapolated")
@@ -147,9 +148,13 @@ def extrapolate_gaps(
     steps: np.ndarray,
     times: NDArrayFloat,
     drivable: DrivableFn | None,
+    context: MapContext | None = None,
 ) -> tuple[F.Extrapolation, np.ndarray]:
-    """Fill terminal gaps; returns the extrapolation and per gap the number of plausible states kept."""
-    ex = F.extrapolate(prior, state, hist, hmask, names, steps, times)
+    """Fill terminal gaps; returns the extrapolation and per gap the number of plausible states kept.
+
+    ``context`` is the scene's map context for the prior's map features (None: no map).
+    """
+    ex = F.extrapolate(prior, state, hist, hmask, names, steps, times, context)
     tt = np.concatenate([np.zeros((len(times), 1)), times], axis=1)
     xx = np.concatenate([state.x[:, None], ex.x], axis=1)
     yy = np.concatenate([state.y[:, None], ex.y], axis=1)
@@ -169,9 +174,23 @@ def scene_drivable(work: SceneWork) -> DrivableFn | None:
     return _drivable_cached(root, json.dumps(rec, sort_keys=True), location)
 
 
+@lru_cache(maxsize=8)
+def _context_cached(dataroot: str, map_json: str, location: str) -> MapContext | None:
+    return map_context(dataroot, json.loads(map_json), location)
+
+
+def scene_map_context(work: SceneWork) -> MapContext | None:
+    """The map context of the scene's map (intersections, reference lines), or None without a map."""
+    if work.map_spec is None:
+        return None
+    root, rec, location = work.map_spec
+    return _context_cached(root, json.dumps(rec, sort_keys=True), location)
+
+
 def fill_scene(work: SceneWork, prior: F.ForecastPrior | None) -> dict:
     """Generate the missing states of every track of one scene and the fields of every box."""
     drivable = scene_drivable(work)
+    context = scene_map_context(work) if prior is not None else None
     per_track = []
     inter, term = [], []
     for ti, tr in enumerate(work.tracks):
@@ -240,7 +259,7 @@ def fill_scene(work: SceneWork, prior: F.ForecastPrior | None) -> dict:
             steps[i, : len(st)], steps[i, len(st) :] = st, st[-1]
             tt = g.times - per_track[g.track][0][g.before]
             times[i, : len(tt)], times[i, len(tt) :] = tt, tt[-1]
-        ex, keep = extrapolate_gaps(prior, names, state, hist, hmask, steps, times, drivable)
+        ex, keep = extrapolate_gaps(prior, names, state, hist, hmask, steps, times, drivable, context)
         cvx, cvy = F.constant_velocity(state, times)
         rows = []
         for i, g in enumerate(term):
@@ -385,6 +404,7 @@ def _windows(works: list[SceneWork], scenes: set[str]) -> dict[str, tuple]:
     for w in works:
         if w.name not in scenes:
             continue
+        context = scene_map_context(w)
         for tr in w.tracks:
             g = TOLERANCE_GROUP.get(tr.detection_name or "", "static")
             if g not in data:
@@ -395,7 +415,7 @@ def _windows(works: list[SceneWork], scenes: set[str]) -> dict[str, tuple]:
             t = tr.seconds(int(tr.timestamps[0]))[keep]
             xy = tr.translation[keep, :2]
             states = backward_states(t, xy, tr.yaw[keep], g == "pedestrian")
-            data[g].append(F.training_windows(tr.keyframe_index[keep], t, xy, states))
+            data[g].append(F.training_windows(tr.keyframe_index[keep], t, xy, states, context))
     return {
         g: tuple(np.concatenate([p[i] for p in parts]) for i in range(3))
         for g, parts in data.items()

@@ -12,6 +12,11 @@ past positions and their validity), speed, longitudinal acceleration and yaw rat
 products, to the 12 future positions at 2 Hz (6 s), expressed as a *residual over constant
 velocity*; so a prior with no signal degrades to constant velocity, and what it learns is how
 actors in the data deviate from it (braking, stopping at signals, pulling away, curving).
+The features also carry the map context of the anchor (`map_context`: how near the next
+intersection is along the direction of motion, whether the anchor is inside one, the angle to and
+lateral offset of the road's reference line) with their products with speed and yaw rate: where
+actors stop and turn is decided by the map, and a history alone cannot see it coming. Without a
+map those features are neutral constants and the prior is the map-free one.
 Its confidence is the chi-square tail probability of the Mahalanobis distance of the features from
 the training distribution: a forecast far outside what the prior has seen is not trusted.
 
@@ -33,6 +38,7 @@ from scipy.stats import chi2
 
 from ..core.classes import TOLERANCE_GROUP
 from ..core.geometry import NDArrayFloat, wrap_angle
+from . import map_context as MC
 from .ctra import propagate
 from .gaps import STATIONARY_SPEED, KinematicState
 
@@ -44,29 +50,61 @@ RIDGE_LAMBDA = 1.0
 HUBER_DELTA_M = 1.0
 MIN_CONFIDENCE = 1e-4
 YAW_RATE_DECAY_S = 2.0
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
+#: horizons (s) at which the features say how far constant velocity would carry past the intersection
+PAST_TIMES_S = (2.0, 4.0, 6.0)
 
 FEATURE_NAMES = (
     ["bias", "v", "a", "w", "v2", "va", "vw", "aw", "a2", "w2", "v_w2"]
     + [f"hx{k}" for k in range(1, HISTORY + 1)]
     + [f"hy{k}" for k in range(1, HISTORY + 1)]
     + [f"hm{k}" for k in range(1, HISTORY + 1)]
+    + ["near", "v_near", "v2_near", "inside", "v_inside", "w_inside"]
+    + ["sin_rel", "v_sin_rel", "lat", "lat_near", "v_lat_near"]
+    + [f"past{int(t)}" for t in PAST_TIMES_S]
+    + [f"lat_past{int(t)}" for t in PAST_TIMES_S]
 )
 
 
-def features(state: KinematicState, hist_xy: NDArrayFloat, hist_mask: np.ndarray) -> NDArrayFloat:
-    """(N, F) features: kinematics at the anchor and the agent-frame history.
+def anchor_map_features(context: MC.MapContext | None, state: KinematicState) -> NDArrayFloat:
+    """(N, len(map_context.CONTEXT_NAMES)) map features at each anchor, along its direction of motion."""
+    motion = np.where(state.speed < 0, state.heading + np.pi, state.heading)
+    return MC.context_features(context, state.x, state.y, motion)
+
+
+def features(
+    state: KinematicState,
+    hist_xy: NDArrayFloat,
+    hist_mask: np.ndarray,
+    map_feats: NDArrayFloat | None = None,
+) -> NDArrayFloat:
+    """(N, F) features: kinematics at the anchor, the agent-frame history and the map context.
 
     ``hist_xy`` (N, HISTORY, 2) are the past positions k = 1..HISTORY keyframes back, in the agent
     frame (origin at the anchor, x along ``state.heading``); missing ones (mask False) are replaced
     by their constant-velocity back-extrapolation so that they carry no information.
+    ``map_feats`` (N, 4) are `anchor_map_features` (None: no map, the neutral ones).
     """
     v, a, w = state.speed, state.accel, state.yaw_rate
     k = np.arange(1, HISTORY + 1)[None, :] * STEP_S
     hx = np.where(hist_mask, hist_xy[..., 0] + v[:, None] * k, 0.0)  # deviation from CV back in time
     hy = np.where(hist_mask, hist_xy[..., 1], 0.0)
     cols = [np.ones_like(v), v, a, w, v * v, v * a, v * w, a * w, a * a, w * w, v * w * w]
-    return np.column_stack([*cols, hx, hy, hist_mask.astype(np.float64)])
+    if map_feats is None:
+        map_feats = MC.neutral(len(v))
+    dist, inside, sin_rel, lat = np.asarray(map_feats, dtype=np.float64).T
+    near = MC.nearness(dist)
+    mcols = [near, v * near, v * v * near, inside, v * inside, w * inside]
+    mcols += [sin_rel, v * sin_rel, lat, lat * near, v * lat * near]
+    # how far constant velocity would carry the actor past the next intersection's entry: what a
+    # stop before it takes back (linearly), and where a turn in it starts bending the path (with
+    # the lane, ``lat``, telling which way); zero where no intersection is ahead (or no map)
+    ahead = dist < MC.DIST_CAP_M
+    past = [
+        np.where(ahead, np.clip(np.maximum(v, 0.0) * t - dist, 0.0, MC.DIST_CAP_M), 0.0) for t in PAST_TIMES_S
+    ]
+    mcols += past + [lat * p for p in past]
+    return np.column_stack([*cols, hx, hy, hist_mask.astype(np.float64), *mcols])
 
 
 def constant_velocity(state: KinematicState, t: NDArrayFloat) -> tuple[NDArrayFloat, NDArrayFloat]:
@@ -99,8 +137,9 @@ class GroupModel:
     mean: NDArrayFloat
     std: NDArrayFloat
     weights: NDArrayFloat  # (F, HORIZON * 2), on standardised features
-    cov_inv: NDArrayFloat  # (F', F') over the non-constant features
+    cov_inv: NDArrayFloat  # (F', F') over the non-constant features (``active``)
     n_train: int
+    active: np.ndarray  # (F,) bool: the features that vary in the training data (never the bias)
 
 
 @dataclass
@@ -121,7 +160,9 @@ class ForecastPrior:
                 continue  # too little data: this group uses the kinematic fallback
             mean = x.mean(axis=0)
             std = x.std(axis=0)
-            std = np.where(std > 1e-9, std, 1.0)
+            active = std > 1e-9
+            active[0] = False
+            std = np.where(active, std, 1.0)
             mean[0] = 0.0  # keep the bias column
             std[0] = 1.0
             z = (x - mean) / std
@@ -133,9 +174,10 @@ class ForecastPrior:
                 if rows.sum() < x.shape[1]:
                     continue
                 w[:, 2 * k : 2 * k + 2] = _huber_ridge(z[rows], y[rows, k], reg)
-            zc = z[:, 1:]
-            cov = np.cov(zc, rowvar=False) + 1e-6 * np.eye(zc.shape[1])
-            prior.groups[group] = GroupModel(mean, std, w, np.linalg.inv(cov), len(x))
+            # confidence over the features that vary (e.g. not the map's without a map)
+            zc = z[:, active]
+            cov = np.atleast_2d(np.cov(zc, rowvar=False)) + 1e-6 * np.eye(zc.shape[1])
+            prior.groups[group] = GroupModel(mean, std, w, np.linalg.inv(cov), len(x), active)
         return prior
 
     def predict(self, group: str, x: NDArrayFloat) -> tuple[NDArrayFloat, NDArrayFloat]:
@@ -145,7 +187,9 @@ class ForecastPrior:
             return np.zeros((len(x), HORIZON, 2)), np.zeros(len(x))
         z = (x - gm.mean) / gm.std
         res = (z @ gm.weights).reshape(len(x), HORIZON, 2)
-        zc = z[:, 1:]
+        zc = z[:, gm.active]
+        if not zc.shape[1]:
+            return res, np.ones(len(x))
         d2 = np.einsum("ni,ij,nj->n", zc, gm.cov_inv, zc)
         return res, chi2.sf(d2, df=zc.shape[1])
 
@@ -156,6 +200,7 @@ class ForecastPrior:
             for name in ("mean", "std", "weights", "cov_inv"):
                 arrays[f"{g}.{name}"] = getattr(gm, name)
             arrays[f"{g}.n_train"] = np.array(gm.n_train)
+            arrays[f"{g}.active"] = gm.active
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(f".{path.name}.tmp.npz")
@@ -175,6 +220,7 @@ class ForecastPrior:
                         f[f"{g}.weights"],
                         f[f"{g}.cov_inv"],
                         int(f[f"{g}.n_train"]),
+                        f[f"{g}.active"].astype(bool),
                     )
         return cls(groups=groups, meta=meta)
 
@@ -186,6 +232,7 @@ def training_key(items: list[str]) -> str:
         h.update(it.encode())
         h.update(b"\0")
     h.update(f"format={FORMAT_VERSION};lambda={RIDGE_LAMBDA};huber={HUBER_DELTA_M}".encode())
+    h.update(";".join(FEATURE_NAMES).encode())  # a changed feature set never reuses a cached prior
     return h.hexdigest()
 
 
@@ -229,10 +276,12 @@ def extrapolate(
     detection_names: list[str],
     steps: np.ndarray,
     times: NDArrayFloat,
+    context: MC.MapContext | None = None,
 ) -> Extrapolation:
     """Extrapolate N actors from their last state to future keyframe ``steps`` (N, Q) at ``times`` (N, Q).
 
-    ``steps`` are keyframe offsets 1..HORIZON (beyond HORIZON the kinematic model is used).
+    ``steps`` are keyframe offsets 1..HORIZON (beyond HORIZON the kinematic model is used);
+    ``context`` is the scene's map context (None: no map).
     """
     n = len(state.x)
     groups = np.array([TOLERANCE_GROUP.get(d, "static") for d in detection_names]) if n else np.zeros(0, str)
@@ -245,7 +294,7 @@ def extrapolate(
     th[stationary] = state.heading[stationary, None]
     method[stationary] = "stationary"
     if prior is not None and n:
-        feats = features(state, hist_xy, hist_mask)
+        feats = features(state, hist_xy, hist_mask, anchor_map_features(context, state))
         cvx, cvy = constant_velocity(state, times)
         for g in LEARNED_GROUPS:
             idx = np.flatnonzero((groups == g) & ~stationary & state.known)
@@ -311,9 +360,15 @@ def history(
 
 
 def training_windows(
-    keyframes: np.ndarray, t: NDArrayFloat, xy: NDArrayFloat, states: KinematicState
+    keyframes: np.ndarray,
+    t: NDArrayFloat,
+    xy: NDArrayFloat,
+    states: KinematicState,
+    context: MC.MapContext | None = None,
 ) -> tuple[NDArrayFloat, NDArrayFloat, np.ndarray]:
     """Training examples of one track: every moving anchor (known velocity) with a future keyframe.
+
+    ``xy`` and ``states`` are in the global frame of the scene's map ``context`` (None: no map).
 
     Returns features (N, F), targets (N, HORIZON, 2) = agent-frame future positions minus
     constant velocity, and their masks (N, HORIZON) (a future keyframe counts when annotated).
@@ -336,4 +391,5 @@ def training_windows(
     dt = t[safe] - t[anchors][:, None]
     target = np.stack([ax - anchor.speed[:, None] * dt, ay], -1)
     hist, hmask = history(anchors, keyframes, xy, anchor)
-    return features(anchor, hist, hmask), np.where(mask[..., None], target, 0.0), mask
+    feats = features(anchor, hist, hmask, anchor_map_features(context, anchor))
+    return feats, np.where(mask[..., None], target, 0.0), mask
