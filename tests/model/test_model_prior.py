@@ -90,11 +90,13 @@ def test_fusion_keeps_the_more_confident_proposal_per_propagated_actor() -> None
         anchor=torch.full((b, n, 11), 2.0),
         feature=torch.full((b, n, d), 2.0),
     )
-    feature, anchor, take = select_proposals(prior, obs, torch.tensor([True]))
+    feature, anchor, cls, take = select_proposals(prior, obs, torch.tensor([True]))
     assert take.tolist() == [[True, False]]
     assert feature[0, :, 0].tolist() == [1.0, 2.0, 2.0, 2.0]
     assert anchor[0, :, 0].tolist() == [1.0, 2.0, 2.0, 2.0]
-    _, _, take = select_proposals(prior, obs, torch.tensor([False]))
+    torch.testing.assert_close(cls[0, 0], prior.cls[0, 0])
+    torch.testing.assert_close(cls[0, 1:], obs.cls[0, 1:])
+    _, _, _, take = select_proposals(prior, obs, torch.tensor([False]))
     assert not bool(take.any())  # no history: the observation stands
 
 
@@ -114,3 +116,27 @@ def test_fusion_decoder_outputs_the_posterior_and_observability() -> None:
         dataclasses.replace(cfg, observability_head=False, posterior_fusion=True)
     )
     assert no_head(None, obs, torch.tensor([False, False]), enc, torch.full((2,), 0.5))[1] is None
+
+
+def test_untrained_prior_and_fusion_keep_the_cached_confidence() -> None:
+    """Existence logits are residuals: before training, an actor keeps the logits it was cached with
+    (the prior) and the posterior is the more confident proposal's (the fusion)."""
+    torch.manual_seed(0)
+    cfg = preset("sim-small", **TINY)
+    prior, fusion, enc = TemporalPriorDecoder(cfg), PosteriorFusionDecoder(cfg), AnchorEncoder(32)
+    s = TemporalState.empty(1, 12, 32, 2, torch.device("cpu"))
+    s.feature = torch.randn(1, 12, 32)
+    s.valid[:] = True
+    s.cls = torch.randn(1, 12, 10) * 3
+    dt = torch.tensor([0.5])
+    out = prior(s, torch.eye(4)[None], dt, enc)
+    torch.testing.assert_close(out.cls, s.cls)
+    obs = DetOutput(
+        cls=torch.randn(1, 24, 10) * 3, anchor=torch.randn(1, 24, 11), feature=torch.randn(1, 24, 32)
+    )
+    post, _, take = fusion(out, obs, s.valid, enc, dt)
+    assert take is not None and bool(take.any()) and not bool(take.all())
+    expected = torch.cat([torch.where(take[..., None], out.cls, obs.cls[:, :12]), obs.cls[:, 12:]], 1)
+    torch.testing.assert_close(post.cls, expected)
+    empty = TemporalState.empty(1, 12, 32, 2, torch.device("cpu"))  # no cached logits yet
+    assert bool((prior(empty, torch.eye(4)[None], dt, enc).cls.sigmoid() < 0.011).all())

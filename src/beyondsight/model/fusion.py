@@ -4,7 +4,9 @@ The Observation Decoder's slot ``i < K`` continues propagated actor ``i`` (see `
 the two proposals of an actor are aligned by slot. For every propagated actor of a sample with
 history, the proposal (prior or observation) with the higher class confidence
 (``max_c sigmoid(cls)``) is kept — feature, anchor and all; the other ``N - K`` slots are the
-observation's new detections. A final refinement stage follows: self-attention over all N queries,
+observation's new detections. The class logits of the kept proposal are the base of the posterior's
+(the refine head's class layer starts at zero, `prior.residual_logits`), so the posterior starts as
+the more confident proposal and refines it. A final refinement stage follows: self-attention over all N queries,
 norm, a two-layer MLP, norm, and a refine head (boxes, classes, centerness/yawness) — plus the
 observability head predicting o_t (Eq. "L_obs", a logit per query) when switched on.
 
@@ -21,11 +23,13 @@ from torch import Tensor, nn
 from beyondsight.model.batch import DetOutput
 from beyondsight.model.config import ModelConfig
 from beyondsight.model.detection import RefineModule
-from beyondsight.model.prior import QueryLayer
+from beyondsight.model.prior import QueryLayer, residual_logits
 
 
-def select_proposals(prior: DetOutput, obs: DetOutput, valid: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """Per propagated slot, the more confident proposal: ``(feature, anchor, take_prior (B, K))``."""
+def select_proposals(
+    prior: DetOutput, obs: DetOutput, valid: Tensor
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Per propagated slot, the more confident proposal: ``(feature, anchor, cls, take_prior (B, K))``."""
     k = prior.feature.shape[1]
     conf_prior = prior.cls.sigmoid().max(dim=-1).values
     conf_obs = obs.cls[:, :k].sigmoid().max(dim=-1).values
@@ -33,7 +37,8 @@ def select_proposals(prior: DetOutput, obs: DetOutput, valid: Tensor) -> tuple[T
     m = take[..., None]
     feature = torch.cat([torch.where(m, prior.feature, obs.feature[:, :k]), obs.feature[:, k:]], dim=1)
     anchor = torch.cat([torch.where(m, prior.anchor, obs.anchor[:, :k]), obs.anchor[:, k:]], dim=1)
-    return feature, anchor, take
+    cls = torch.cat([torch.where(m, prior.cls, obs.cls[:, :k]), obs.cls[:, k:]], dim=1)
+    return feature, anchor, cls, take
 
 
 class PosteriorFusionDecoder(nn.Module):
@@ -43,7 +48,7 @@ class PosteriorFusionDecoder(nn.Module):
         super().__init__()
         d = cfg.embed_dims
         self.layer = QueryLayer(d, cfg.num_heads, cfg.fusion_ffn_dims, cfg.dropout)
-        self.head = RefineModule(d, cfg.num_classes, with_quality=True, loops=(1, 1))
+        self.head = residual_logits(RefineModule(d, cfg.num_classes, with_quality=True, loops=(1, 1)))
         self.observability = (
             nn.Sequential(nn.Linear(d, d // 2), nn.ReLU(inplace=True), nn.Linear(d // 2, 1))
             if cfg.observability_head
@@ -60,11 +65,12 @@ class PosteriorFusionDecoder(nn.Module):
     ) -> tuple[DetOutput, Tensor | None, Tensor | None]:
         """``(posterior, observability logits (B, N) | None, take_prior (B, K) | None)``."""
         if prior is None:
-            feature, anchor, take = obs.feature, obs.anchor, None
+            feature, anchor, base, take = obs.feature, obs.anchor, obs.cls, None
         else:
-            feature, anchor, take = select_proposals(prior, obs, valid)
+            feature, anchor, base, take = select_proposals(prior, obs, valid)
         pos = anchor_encoder(anchor)
         feature = self.layer(feature, pos)
-        anchor, cls, quality = self.head(feature, anchor, pos, dt)
+        anchor, delta, quality = self.head(feature, anchor, pos, dt)
+        cls = base + delta
         logit = None if self.observability is None else self.observability(feature).squeeze(-1)
         return DetOutput(cls=cls, anchor=anchor, feature=feature, quality=quality), logit, take

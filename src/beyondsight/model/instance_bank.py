@@ -46,6 +46,8 @@ class TemporalState:
     track id; ``valid (B,)`` whether the cache holds a previous frame of the same scene.
     Motion of the cached instances (None when the motion head did not run): ``motion_query (B, K, D)``
     and ``motion_traj (B, K, T, 2)`` top-mode future positions in that previous ego frame.
+    ``cls (B, K, C)``: the cached instances' class logits (None before the first frame), the base of
+    the Temporal Prior Decoder's existence logits.
     Instance queue (motion head, SparseDrive's InstanceQueue): the last Q frames' N posterior slots,
     oldest first, anchors compensated into the current frame: ``queue_feature (B, Q, N, D)``,
     ``queue_anchor (B, Q, N, 11)``, ``queue_ids (B, Q, N)``, ``queue_valid (B, Q)``; the ego query's
@@ -66,6 +68,7 @@ class TemporalState:
     ego_status: Tensor
     motion_query: Tensor | None = None
     motion_traj: Tensor | None = None
+    cls: Tensor | None = None
 
     @property
     def batch_size(self) -> int:
@@ -197,4 +200,5 @@ def cache_instances(
         valid=torch.ones_like(state.valid),
         motion_query=None if motion_query is None else _gather(motion_query.detach(), idx),
         motion_traj=None if motion_traj is None else _gather(motion_traj.detach(), idx),
+        cls=_gather(cls.detach(), idx),
     )

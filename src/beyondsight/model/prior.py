@@ -10,7 +10,11 @@ anchors) and, for each, the motion head's top-mode query and forecast. Steps:
    then the ego-motion transform maps it into the current frame (yaw and velocity rotated).
 3. Query-only transformer layers: self-attention among the K queries (position = anchor embedding),
    norm, a two-layer MLP, norm — and a detection head (refine without quality branch) giving boxes
-   and existence (class) scores.
+   and existence (class) scores. The existence logits are a residual on the cached instance's own
+   logits (`residual_logits`): the head's class layer starts at zero, so an untrained prior keeps
+   every actor at the confidence it had and training teaches it when to let go (an actor that left,
+   a duplicate). A head that predicted existence from scratch would first have to learn persistence
+   itself, which short trainings never reach (measured: docs/model.md).
 
 No image or BEV features enter: the decoder's inputs are the state, the ego motion and dt only, so
 an actor's hypothesis persists whether or not it is observed (the permanence constraint, Eq. 2).
@@ -68,6 +72,17 @@ class QueryLayer(nn.Module):
         return self.norm2(feature + self.drop(self.ffn(feature)))
 
 
+#: base logit where no cached logits exist yet (an empty state): the detection heads' initial prior 0.01.
+EMPTY_LOGIT = -4.59512
+
+
+def residual_logits(head: RefineModule) -> RefineModule:
+    """``head`` with its class layer zeroed, for use as ``base + head.cls(feature)`` (see module doc)."""
+    nn.init.zeros_(head.cls[-1].weight)
+    nn.init.zeros_(head.cls[-1].bias)
+    return head
+
+
 class TemporalPriorDecoder(nn.Module):
     """D_prior: previous posterior -> K prior hypotheses in the current frame (see module doc)."""
 
@@ -78,7 +93,7 @@ class TemporalPriorDecoder(nn.Module):
         self.layers = nn.ModuleList(
             QueryLayer(d, cfg.num_heads, cfg.prior_ffn_dims, cfg.dropout) for _ in range(cfg.prior_layers)
         )
-        self.head = RefineModule(d, cfg.num_classes, with_quality=False, loops=(1, 1))
+        self.head = residual_logits(RefineModule(d, cfg.num_classes, with_quality=False, loops=(1, 1)))
 
     def forward(
         self, state: TemporalState, prev_to_cur: Tensor, dt: Tensor, anchor_encoder: nn.Module
@@ -92,5 +107,6 @@ class TemporalPriorDecoder(nn.Module):
         pos = anchor_encoder(anchor)
         for layer in self.layers:
             feature = layer(feature, pos)
-        anchor, cls, _ = self.head(feature, anchor, pos, dt)
-        return DetOutput(cls=cls, anchor=anchor, feature=feature, quality=None)
+        anchor, delta, _ = self.head(feature, anchor, pos, dt)
+        base = state.cls if state.cls is not None else torch.full_like(delta, EMPTY_LOGIT)
+        return DetOutput(cls=base + delta, anchor=anchor, feature=feature, quality=None)
