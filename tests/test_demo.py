@@ -35,3 +35,23 @@ def test_demo_quick_end_to_end(tmp_path: Path) -> None:
     logs.clear()
     demo(work, cfg, log=logs.append)
     assert not any(line.startswith(("[demo] simulate", "[demo] train")) for line in logs)
+
+
+def test_committed_checkpoint_only_for_its_annotations_and_model_revision(tmp_path: Path) -> None:
+    from beyondsight.demo import _matches, checkpoint_meta
+
+    data = tmp_path / "data"
+    (data / "v").mkdir(parents=True)
+    (data / "v" / "sample_annotation.json").write_text("[]")
+    ckpt = tmp_path / "c" / "model.pt"
+    ckpt.parent.mkdir()
+    cfg = DemoConfig()
+    meta = checkpoint_meta(cfg, data, "v", {})
+    (ckpt.parent / "meta.json").write_text(json.dumps(meta))
+    assert _matches(ckpt, cfg, data, "v")
+    assert not _matches(ckpt, DemoConfig(scenes=8), data, "v")
+    (ckpt.parent / "meta.json").write_text(json.dumps(meta | {"model_revision": 1}))
+    assert not _matches(ckpt, cfg, data, "v")  # trained with older model code
+    (ckpt.parent / "meta.json").write_text(json.dumps(meta))
+    (data / "v" / "sample_annotation.json").write_text("[{}]")
+    assert not _matches(ckpt, cfg, data, "v")  # the labels changed since

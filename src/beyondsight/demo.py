@@ -15,6 +15,7 @@ says which was used.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
@@ -123,7 +124,7 @@ def demo(
         committed = CHECKPOINTS / name / "model.pt"
         if ckpt.exists():
             sources[name] = "trained earlier in this work dir"
-        elif committed.exists() and not retrain and _matches(committed, cfg):
+        elif committed.exists() and not retrain and _matches(committed, cfg, data, version):
             out_dir.mkdir(parents=True, exist_ok=True)
             shutil.copy(committed, ckpt)
             sources[name] = f"committed checkpoint {committed.relative_to(CHECKPOINTS.parent)}"
@@ -174,8 +175,45 @@ def demo(
     return report
 
 
-def _matches(checkpoint: Path, cfg: DemoConfig) -> bool:
-    """A committed checkpoint is used only for the data it was trained on (seed and scene count)."""
+def annotations_sha1(data: str | os.PathLike[str], version: str) -> str:
+    """SHA-1 of a version's ``sample_annotation.json``: which labels a model was trained on."""
+    h = hashlib.sha1()
+    with open(Path(data) / version / "sample_annotation.json", "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def checkpoint_meta(cfg: DemoConfig, data: str | os.PathLike[str], version: str, train_config: dict) -> dict:
+    """What `_matches` checks before the demo uses a committed checkpoint."""
+    from .model.config import MODEL_REVISION
+
+    return {
+        "scenes": cfg.scenes,
+        "seed": cfg.seed,
+        "n_keyframes": cfg.n_keyframes,
+        "model_revision": MODEL_REVISION,
+        "version": version,
+        "annotations_sha1": annotations_sha1(data, version),
+        "train_config": train_config,
+    }
+
+
+def export_demo_checkpoint(name: str, data: str | os.PathLike[str], trained: str | os.PathLike[str]) -> Path:
+    """Commit-ready copy of a demo model trained by `beyondsight train` (fp16, with `checkpoint_meta`)."""
+    from .train.loop import export_checkpoint
+
+    version = {n: v for n, _, v in MODELS}.get(name, "v1.0-sim-permanence")
+    train_config = json.loads((Path(trained).parent / "train_config.json").read_text())
+    meta = checkpoint_meta(DemoConfig(), data, version, train_config)
+    return export_checkpoint(trained, CHECKPOINTS / name / "model.pt", meta)
+
+
+def _matches(checkpoint: Path, cfg: DemoConfig, data: Path, version: str) -> bool:
+    """A committed checkpoint is used only for the data it was trained on (seed, scene count and the
+    very annotations) and for the model code it was trained with (`MODEL_REVISION`)."""
+    from .model.config import MODEL_REVISION
+
     meta = checkpoint.with_name("meta.json")
     if not meta.exists():
         return False
@@ -184,4 +222,6 @@ def _matches(checkpoint: Path, cfg: DemoConfig) -> bool:
         m.get("scenes") == cfg.scenes
         and m.get("seed") == cfg.seed
         and m.get("n_keyframes") == cfg.n_keyframes
+        and m.get("model_revision") == MODEL_REVISION
+        and m.get("annotations_sha1") == annotations_sha1(data, version)
     )

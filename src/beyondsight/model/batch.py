@@ -114,6 +114,9 @@ class Outputs:
     Motion: ``motion_cls (B, N, 6)``, ``motion_reg (B, N, 6, 12, 2)`` positions relative to the agent
     (ego-frame axes); planning: ``plan_cls (B, 3, 6)``, ``plan_reg (B, 3, 6, 6, 2)`` ego-frame positions;
     ``ego_status (B, 6)``. Motion fields are None when the head was skipped (stage 1).
+    Training: ``prev_gt_ids (B, K)`` the GT track id each propagated slot was assigned to in the
+    previous frame (-1 none; None without that information), read by `BeyondSightModel.loss`, which
+    sets ``posterior_gt_ids (B, N)`` for the next frame's state (`instance_bank.with_assignment`).
     """
 
     obs_layers: list[DetOutput]
@@ -129,3 +132,5 @@ class Outputs:
     plan_cls: Tensor | None = None
     plan_reg: Tensor | None = None
     ego_status: Tensor | None = None
+    prev_gt_ids: Tensor | None = None
+    posterior_gt_ids: Tensor | None = None

@@ -40,6 +40,7 @@ from beyondsight.model.instance_bank import (
 )
 from beyondsight.model.losses import (
     Targets,
+    assigned_track_ids,
     detection_loss,
     match,
     motion_loss,
@@ -223,6 +224,7 @@ class BeyondSightModel(nn.Module):
             plan_cls=motion.get("plan_cls"),
             plan_reg=motion.get("plan_reg"),
             ego_status=motion.get("ego_status"),
+            prev_gt_ids=None if state.gt_ids is None else torch.where(valid[:, None], state.gt_ids, -1),
         )
         return outputs, new_state
 
@@ -233,8 +235,9 @@ class BeyondSightModel(nn.Module):
             raise ValueError("loss needs batch.gt_boxes and batch.gt_labels")
         assert batch.gt_boxes is not None and batch.gt_labels is not None
         cfg, lc = self.cfg, self.cfg.loss
-        g_obs = select_targets(batch.gt_boxes, batch.gt_labels, batch.gt_observable, only_observable=True)
-        g_all = select_targets(batch.gt_boxes, batch.gt_labels, batch.gt_observable, only_observable=False)
+        ids, prev = batch.gt_track_ids, outputs.prev_gt_ids
+        g_obs = select_targets(batch.gt_boxes, batch.gt_labels, batch.gt_observable, True, ids)
+        g_all = select_targets(batch.gt_boxes, batch.gt_labels, batch.gt_observable, False, ids)
         losses: dict[str, Tensor] = {}
 
         def add(prefix: str, terms: dict[str, Tensor]) -> None:
@@ -243,8 +246,9 @@ class BeyondSightModel(nn.Module):
                 losses[key] = losses[key] + v if key in losses else v
 
         obs_matches: list[tuple[Tensor, Tensor]] = []
-        for layer in outputs.obs_layers:
-            obs_matches = match(layer, g_obs, lc)
+        for li, layer in enumerate(outputs.obs_layers):
+            # the first layer runs on fresh anchors only; from the second on, slot k < K is actor k
+            obs_matches = match(layer, g_obs, lc, prev if li > 0 else None)
             add("obs", detection_loss(layer, g_obs, obs_matches, lc))
         if outputs.prior is not None:
             pv = outputs.prior_valid
@@ -252,16 +256,23 @@ class BeyondSightModel(nn.Module):
             g_prior = [
                 t if bool(v) else t.subset(t.index.new_zeros(0)) for t, v in zip(g_all, pv, strict=True)
             ]
-            prior_matches = match(outputs.prior, g_prior, lc)  # no history: nothing to match
+            prior_matches = match(outputs.prior, g_prior, lc, prev)  # no history: nothing to match
             add("prior", detection_loss(outputs.prior, g_prior, prior_matches, lc, pv))
         fusion_matches: list[tuple[Tensor, Tensor]] | None = None
         if outputs.fusion is not None:
-            fusion_matches = match(outputs.fusion, g_all, lc)
+            fusion_matches = match(outputs.fusion, g_all, lc, prev)
             add("fusion", detection_loss(outputs.fusion, g_all, fusion_matches, lc))
             if outputs.observability is not None:
                 losses["observability"] = observability_loss(
                     outputs.observability, g_all, fusion_matches, lc.obs_weight
                 )
+        # which GT track each posterior slot stands for: the next frame's track-consistent assignment
+        post_targets, post_matches = (
+            (g_all, fusion_matches) if fusion_matches is not None else (g_obs, obs_matches)
+        )
+        outputs.posterior_gt_ids = assigned_track_ids(
+            outputs.posterior.cls.shape[1], post_targets, post_matches, outputs.posterior.cls.device
+        )
         if stage >= 2:
             if outputs.motion_cls is None or outputs.motion_reg is None:
                 raise ValueError("stage 2 needs outputs of forward(..., stage=2)")
@@ -276,7 +287,7 @@ class BeyondSightModel(nn.Module):
                     else _restrict_to_observable(fusion_matches, g_all)
                 )
             elif cfg.unobs_supervision:
-                matches = match(outputs.posterior, g_all, lc)
+                matches = match(outputs.posterior, g_all, lc, prev)
             else:
                 matches, targets = obs_matches, g_obs
             losses.update(

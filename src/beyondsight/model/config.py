@@ -29,6 +29,11 @@ from typing import Any, Literal
 
 from beyondsight.core.classes import DETECTION_NAMES
 
+#: bumped whenever a code change alters what trained weights mean (a checkpoint made before it would
+#: load but compute something else, or training now makes other weights); committed checkpoints record
+#: it. 2: residual existence logits; 3: track-consistent label assignment.
+MODEL_REVISION = 3
+
 
 @dataclass(frozen=True)
 class BEVConfig:

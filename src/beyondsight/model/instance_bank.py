@@ -48,6 +48,9 @@ class TemporalState:
     and ``motion_traj (B, K, T, 2)`` top-mode future positions in that previous ego frame.
     ``cls (B, K, C)``: the cached instances' class logits (None before the first frame), the base of
     the Temporal Prior Decoder's existence logits.
+    Training only (track-consistent assignment, `losses.match`): ``source (B, K)`` the posterior slot
+    each cached instance came from, and ``gt_ids (B, K)`` the GT track id it was assigned to in that
+    frame (-1: none), set by `with_assignment` after the loss; None at inference.
     Instance queue (motion head, SparseDrive's InstanceQueue): the last Q frames' N posterior slots,
     oldest first, anchors compensated into the current frame: ``queue_feature (B, Q, N, D)``,
     ``queue_anchor (B, Q, N, 11)``, ``queue_ids (B, Q, N)``, ``queue_valid (B, Q)``; the ego query's
@@ -69,6 +72,8 @@ class TemporalState:
     motion_query: Tensor | None = None
     motion_traj: Tensor | None = None
     cls: Tensor | None = None
+    source: Tensor | None = None
+    gt_ids: Tensor | None = None
 
     @property
     def batch_size(self) -> int:
@@ -113,6 +118,9 @@ class TemporalState:
             queue_valid=self.queue_valid & m2,
             ego_status=self.ego_status * m2,
             queue_ids=torch.where(keep[:, None, None], self.queue_ids, torch.full_like(self.queue_ids, -1)),
+            gt_ids=None
+            if self.gt_ids is None
+            else torch.where(m2, self.gt_ids, torch.full_like(self.gt_ids, -1)),
         )
 
     def detach(self) -> TemporalState:
@@ -201,4 +209,14 @@ def cache_instances(
         motion_query=None if motion_query is None else _gather(motion_query.detach(), idx),
         motion_traj=None if motion_traj is None else _gather(motion_traj.detach(), idx),
         cls=_gather(cls.detach(), idx),
+        source=idx,
+        gt_ids=None,
     )
+
+
+def with_assignment(state: TemporalState, posterior_gt_ids: Tensor | None) -> TemporalState:
+    """The state with each cached instance's GT track id: ``posterior_gt_ids (B, N)`` is the id each
+    posterior slot was assigned to by the loss (-1: unassigned); None leaves the state as it is."""
+    if posterior_gt_ids is None or state.source is None:
+        return state
+    return dataclasses.replace(state, gt_ids=posterior_gt_ids.detach().gather(1, state.source))

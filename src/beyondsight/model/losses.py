@@ -46,20 +46,26 @@ _EPS: Final[float] = 1e-8
 @dataclass
 class Targets:
     """One sample's GT subset: ``boxes (M, 9)``, ``labels (M,)``, ``observable (M,)``, ``index (M,)``
-    (positions in the batch's GT list, to look up futures)."""
+    (positions in the batch's GT list, to look up futures), ``track_ids (M,)`` (-1 when unknown)."""
 
     boxes: Tensor
     labels: Tensor
     observable: Tensor
     index: Tensor
+    track_ids: Tensor | None = None
 
     def subset(self, rows: Tensor) -> Targets:
         """The targets at positions ``rows`` of this subset."""
-        return Targets(self.boxes[rows], self.labels[rows], self.observable[rows], self.index[rows])
+        ids = None if self.track_ids is None else self.track_ids[rows]
+        return Targets(self.boxes[rows], self.labels[rows], self.observable[rows], self.index[rows], ids)
 
 
 def select_targets(
-    boxes: list[Tensor], labels: list[Tensor], observable: list[Tensor] | None, only_observable: bool
+    boxes: list[Tensor],
+    labels: list[Tensor],
+    observable: list[Tensor] | None,
+    only_observable: bool,
+    track_ids: list[Tensor] | None = None,
 ) -> list[Targets]:
     """Per sample, GT within 55 m, observable only or all."""
     out = []
@@ -69,7 +75,10 @@ def select_targets(
         if only_observable:
             keep = keep & obs
         idx = keep.nonzero().squeeze(-1)
-        out.append(Targets(boxes=b[idx], labels=lab[idx].long(), observable=obs[idx], index=idx))
+        ids = None if track_ids is None else track_ids[i][idx].long()
+        out.append(
+            Targets(boxes=b[idx], labels=lab[idx].long(), observable=obs[idx], index=idx, track_ids=ids)
+        )
     return out
 
 
@@ -107,8 +116,32 @@ def box_targets(boxes: Tensor, labels: Tensor, pred: Tensor) -> tuple[Tensor, Te
     return tgt, w
 
 
-def match(det: DetOutput, targets: list[Targets], cfg: LossConfig) -> list[tuple[Tensor, Tensor]]:
-    """Hungarian assignment per sample: (query indices, target indices)."""
+def tracked_pairs(prev_gt_ids: Tensor, track_ids: Tensor | None) -> tuple[Tensor, Tensor]:
+    """(slot, target) pairs where propagated slot ``k`` (``prev_gt_ids (K,)``, -1 none) was assigned
+    last frame to a GT track that is among this frame's targets (``track_ids (M,)``)."""
+    dev = prev_gt_ids.device
+    if track_ids is None or len(track_ids) == 0:
+        e = torch.zeros(0, dtype=torch.long, device=dev)
+        return e, e
+    hit = (prev_gt_ids[:, None] == track_ids[None, :]) & (prev_gt_ids[:, None] >= 0)
+    slots, rows = hit.nonzero(as_tuple=True)
+    return slots, rows
+
+
+def match(
+    det: DetOutput, targets: list[Targets], cfg: LossConfig, prev_gt_ids: Tensor | None = None
+) -> list[tuple[Tensor, Tensor]]:
+    """Assignment per sample: (query indices, target indices).
+
+    Hungarian on the cost in the module doc; with ``prev_gt_ids (B, K)`` (the GT track id each
+    propagated slot ``k < K`` was assigned to last frame) *track-consistent* first: a propagated slot
+    keeps its GT track while that track is among the targets, and the Hungarian assignment places
+    the other targets on the other slots (MOTR's tracklet-aware label assignment). Why: with
+    per-frame Hungarian alone, a fresh query that re-detects an actor competes with the propagated
+    instance of the same actor, and early in training the fresh one wins, so the propagated instance
+    is trained as a duplicate and the temporal path never learns to carry an actor (measured with
+    `benchmarks/probe_persistence.py`, docs/model.md).
+    """
     out = []
     dim_w = det.anchor.new_tensor(cfg.match_dim_weights)
     for b, t in enumerate(targets):
@@ -122,8 +155,31 @@ def match(det: DetOutput, targets: list[Targets], cfg: LossConfig) -> list[tuple
             pred = det.anchor[b, :, :SUPERVISED_DIMS]
             reg_cost = ((pred[:, None] - tgt[None]).abs() * dim_w).sum(-1)
             cost = cfg.match_cls_weight * cls_cost + cfg.match_box_weight * reg_cost
-        out.append(hungarian(cost))
+        if prev_gt_ids is None:
+            out.append(hungarian(cost))
+            continue
+        slots, rows = tracked_pairs(prev_gt_ids[b], t.track_ids)
+        free_q = torch.ones(cost.shape[0], dtype=torch.bool, device=cost.device)
+        free_t = torch.ones(cost.shape[1], dtype=torch.bool, device=cost.device)
+        free_q[slots] = False
+        free_t[rows] = False
+        qf, tf = free_q.nonzero().squeeze(-1), free_t.nonzero().squeeze(-1)
+        qi, ti = hungarian(cost[qf][:, tf])
+        out.append((torch.cat([slots, qf[qi]]), torch.cat([rows, tf[ti]])))
     return out
+
+
+def assigned_track_ids(
+    num_queries: int, targets: list[Targets], matches: list[tuple[Tensor, Tensor]], device: torch.device
+) -> Tensor | None:
+    """``(B, N)`` GT track id of each query under ``matches`` (-1 unassigned); None without ids."""
+    if any(t.track_ids is None for t in targets):
+        return None
+    ids = torch.full((len(targets), num_queries), -1, dtype=torch.long, device=device)
+    for b, (t, (qi, ti)) in enumerate(zip(targets, matches, strict=True)):
+        assert t.track_ids is not None
+        ids[b, qi] = t.track_ids[ti]
+    return ids
 
 
 def sigmoid_focal(logits: Tensor, targets: Tensor, alpha: float, gamma: float) -> Tensor:

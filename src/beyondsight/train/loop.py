@@ -32,6 +32,7 @@ from ..core.errors import BeyondSightError
 from ..model.anchors import kmeans_anchors, kmeans_trajectories
 from ..model.batch import Batch
 from ..model.beyondsight import build_model
+from ..model.instance_bank import with_assignment
 from .dataset import Frame, SceneDataset
 
 #: ablation name -> model switches (paper Table "Ablation study"; all off is SparseDrive).
@@ -295,6 +296,7 @@ def train(
             with torch.autocast(device.type, enabled=use_amp):
                 outputs, temporal = (ddp or model)(batch, temporal, stage=stage)
                 losses = model.loss(outputs, batch, stage)
+            temporal = with_assignment(temporal, outputs.posterior_gt_ids)
             opt.zero_grad(set_to_none=True)
             scaler.scale(losses["total"]).backward()
             scaler.unscale_(opt)
