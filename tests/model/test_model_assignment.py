@@ -34,10 +34,16 @@ def test_hungarian_alone_follows_the_cost() -> None:
 def test_propagated_slot_keeps_its_track_and_the_rest_is_hungarian() -> None:
     # slot 1 carried track 7 last frame: it keeps it although slot 2 is closer; track 9 -> slot 0
     prev = torch.tensor([[-1, 7, -1, 5]])  # track 5 is not among this frame's targets
-    (qi, ti), = match(_det(), [_targets()], LossConfig(), prev)  # fmt: skip
+    det = _det()
+    det.anchor[0, 1, :2] = torch.tensor([3.0, 3.0])  # within the keep gate of GT 0
+    (qi, ti), = match(det, [_targets()], LossConfig(), prev)  # fmt: skip
     assert dict(zip(ti.tolist(), qi.tolist(), strict=True)) == {0: 1, 1: 0}
-    ids = assigned_track_ids(4, [_targets()], [(qi, ti)], torch.device("cpu"))
-    assert ids is not None and ids.tolist() == [[9, 7, -1, -1]]
+    ids = assigned_track_ids(det, [_targets()], [(qi, ti)])
+    # slot 1 is 4.2 m from its GT: kept this frame (keep gate 5 m) but not recorded (record gate 2 m)
+    assert ids is not None and ids.tolist() == [[9, -1, -1, -1]]
+    det.anchor[0, 1, :2] = torch.tensor([6.0, 0.0])  # drifted beyond the keep gate: Hungarian decides
+    (qi, ti), = match(det, [_targets()], LossConfig(), prev)  # fmt: skip
+    assert dict(zip(ti.tolist(), qi.tolist(), strict=True)) == {0: 2, 1: 0}
 
 
 def test_cached_instances_carry_the_track_of_the_slot_they_came_from() -> None:

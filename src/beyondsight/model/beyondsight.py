@@ -270,9 +270,7 @@ class BeyondSightModel(nn.Module):
         post_targets, post_matches = (
             (g_all, fusion_matches) if fusion_matches is not None else (g_obs, obs_matches)
         )
-        outputs.posterior_gt_ids = assigned_track_ids(
-            outputs.posterior.cls.shape[1], post_targets, post_matches, outputs.posterior.cls.device
-        )
+        outputs.posterior_gt_ids = assigned_track_ids(outputs.posterior, post_targets, post_matches)
         if stage >= 2:
             if outputs.motion_cls is None or outputs.motion_reg is None:
                 raise ValueError("stage 2 needs outputs of forward(..., stage=2)")

@@ -38,6 +38,11 @@ from beyondsight.model.batch import DetOutput
 from beyondsight.model.config import LossConfig
 
 TRAIN_GT_MAX_DISTANCE: Final[float] = 55.0
+#: a query's assignment is carried to the next frame only when its centre was this close to its GT
+#: (a poor Hungarian match early in training must not be locked in)
+TRACK_RECORD_GATE_M: Final[float] = 2.0
+#: a propagated slot keeps its GT track only while its centre is within this distance of it
+TRACK_KEEP_GATE_M: Final[float] = 5.0
 _CONE: Final[int] = DETECTION_NAMES.index("traffic_cone")
 _BARRIER: Final[int] = DETECTION_NAMES.index("barrier")
 _EPS: Final[float] = 1e-8
@@ -116,16 +121,20 @@ def box_targets(boxes: Tensor, labels: Tensor, pred: Tensor) -> tuple[Tensor, Te
     return tgt, w
 
 
-def tracked_pairs(prev_gt_ids: Tensor, track_ids: Tensor | None) -> tuple[Tensor, Tensor]:
+def tracked_pairs(
+    prev_gt_ids: Tensor, track_ids: Tensor | None, centres: Tensor, gt_centres: Tensor
+) -> tuple[Tensor, Tensor]:
     """(slot, target) pairs where propagated slot ``k`` (``prev_gt_ids (K,)``, -1 none) was assigned
-    last frame to a GT track that is among this frame's targets (``track_ids (M,)``)."""
+    last frame to a GT track that is among this frame's targets (``track_ids (M,)``) and its centre
+    (``centres (K, 2)``) is within `TRACK_KEEP_GATE_M` of that target's (``gt_centres (M, 2)``)."""
     dev = prev_gt_ids.device
     if track_ids is None or len(track_ids) == 0:
         e = torch.zeros(0, dtype=torch.long, device=dev)
         return e, e
     hit = (prev_gt_ids[:, None] == track_ids[None, :]) & (prev_gt_ids[:, None] >= 0)
     slots, rows = hit.nonzero(as_tuple=True)
-    return slots, rows
+    near = (centres[slots] - gt_centres[rows]).norm(dim=-1) <= TRACK_KEEP_GATE_M
+    return slots[near], rows[near]
 
 
 def match(
@@ -158,7 +167,10 @@ def match(
         if prev_gt_ids is None:
             out.append(hungarian(cost))
             continue
-        slots, rows = tracked_pairs(prev_gt_ids[b], t.track_ids)
+        k = prev_gt_ids.shape[1]
+        slots, rows = tracked_pairs(
+            prev_gt_ids[b], t.track_ids, det.anchor[b, :k, X : X + 2].detach(), t.boxes[:, :2]
+        )
         free_q = torch.ones(cost.shape[0], dtype=torch.bool, device=cost.device)
         free_t = torch.ones(cost.shape[1], dtype=torch.bool, device=cost.device)
         free_q[slots] = False
@@ -170,15 +182,19 @@ def match(
 
 
 def assigned_track_ids(
-    num_queries: int, targets: list[Targets], matches: list[tuple[Tensor, Tensor]], device: torch.device
+    det: DetOutput, targets: list[Targets], matches: list[tuple[Tensor, Tensor]]
 ) -> Tensor | None:
-    """``(B, N)`` GT track id of each query under ``matches`` (-1 unassigned); None without ids."""
+    """``(B, N)`` GT track id of each query under ``matches`` (-1 unassigned); None without ids.
+
+    ``det`` (the matched output): only matches whose centre lies within `TRACK_RECORD_GATE_M` of
+    the GT are recorded."""
     if any(t.track_ids is None for t in targets):
         return None
-    ids = torch.full((len(targets), num_queries), -1, dtype=torch.long, device=device)
+    ids = torch.full(det.cls.shape[:2], -1, dtype=torch.long, device=det.cls.device)
     for b, (t, (qi, ti)) in enumerate(zip(targets, matches, strict=True)):
         assert t.track_ids is not None
-        ids[b, qi] = t.track_ids[ti]
+        close = (det.anchor[b, qi, X : X + 2].detach() - t.boxes[ti, :2]).norm(dim=-1) <= TRACK_RECORD_GATE_M
+        ids[b, qi[close]] = t.track_ids[ti[close]]
     return ids
 
 
