@@ -1,4 +1,4 @@
-"""Track-consistent label assignment: a propagated slot keeps its GT track across frames."""
+"""Label assignment at unobservable timestamps: a hidden actor stays with the slot that carried it."""
 
 from __future__ import annotations
 
@@ -11,9 +11,10 @@ from beyondsight.model.instance_bank import TemporalState, cache_instances, with
 from beyondsight.model.losses import Targets, assigned_track_ids, match
 
 
-def _targets() -> Targets:
+def _targets(observable: tuple[bool, bool] = (False, True)) -> Targets:
+    """GT 0 (track 7) at the origin, GT 1 (track 9) 10 m ahead."""
     boxes = torch.tensor([[0.0, 0, 0, 2, 4, 1.5, 0, 0, 0], [10.0, 0, 0, 2, 4, 1.5, 0, 0, 0]])
-    return Targets(boxes, torch.zeros(2, dtype=torch.long), torch.ones(2, dtype=torch.bool),
+    return Targets(boxes, torch.zeros(2, dtype=torch.long), torch.tensor(observable),
                    torch.arange(2), track_ids=torch.tensor([7, 9]))  # fmt: skip
 
 
@@ -31,8 +32,9 @@ def test_hungarian_alone_follows_the_cost() -> None:
     assert dict(zip(ti.tolist(), qi.tolist(), strict=True)) == {0: 2, 1: 0}
 
 
-def test_propagated_slot_keeps_its_track_and_the_rest_is_hungarian() -> None:
-    # slot 1 carried track 7 last frame: it keeps it although slot 2 is closer; track 9 -> slot 0
+def test_hidden_actor_stays_with_its_slot_and_the_rest_is_hungarian() -> None:
+    # slot 1 carried track 7 last frame and 7 is hidden now: slot 1 keeps it although slot 2 is
+    # closer; track 9 -> slot 0 by Hungarian
     prev = torch.tensor([[-1, 7, -1, 5]])  # track 5 is not among this frame's targets
     det = _det()
     det.anchor[0, 1, :2] = torch.tensor([3.0, 3.0])  # within the keep gate of GT 0
@@ -43,6 +45,14 @@ def test_propagated_slot_keeps_its_track_and_the_rest_is_hungarian() -> None:
     assert ids is not None and ids.tolist() == [[9, -1, -1, -1]]
     det.anchor[0, 1, :2] = torch.tensor([6.0, 0.0])  # drifted beyond the keep gate: Hungarian decides
     (qi, ti), = match(det, [_targets()], LossConfig(), prev)  # fmt: skip
+    assert dict(zip(ti.tolist(), qi.tolist(), strict=True)) == {0: 2, 1: 0}
+
+
+def test_observable_actors_always_go_through_hungarian() -> None:
+    det = _det()
+    det.anchor[0, 1, :2] = torch.tensor([3.0, 3.0])
+    prev = torch.tensor([[-1, 7, -1, -1]])
+    (qi, ti), = match(det, [_targets((True, True))], LossConfig(), prev)  # fmt: skip
     assert dict(zip(ti.tolist(), qi.tolist(), strict=True)) == {0: 2, 1: 0}
 
 

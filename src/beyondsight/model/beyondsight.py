@@ -246,9 +246,8 @@ class BeyondSightModel(nn.Module):
                 losses[key] = losses[key] + v if key in losses else v
 
         obs_matches: list[tuple[Tensor, Tensor]] = []
-        for li, layer in enumerate(outputs.obs_layers):
-            # the first layer runs on fresh anchors only; from the second on, slot k < K is actor k
-            obs_matches = match(layer, g_obs, lc, prev if li > 0 else None)
+        for layer in outputs.obs_layers:
+            obs_matches = match(layer, g_obs, lc)  # G_obs: nothing unobservable to carry
             add("obs", detection_loss(layer, g_obs, obs_matches, lc))
         if outputs.prior is not None:
             pv = outputs.prior_valid

@@ -31,8 +31,8 @@ from beyondsight.core.classes import DETECTION_NAMES
 
 #: bumped whenever a code change alters what trained weights mean (a checkpoint made before it would
 #: load but compute something else, or training now makes other weights); committed checkpoints record
-#: it. 2: residual existence logits; 3: track-consistent label assignment.
-MODEL_REVISION = 3
+#: it. 2: residual existence logits; 4: hidden actors stay with the slot that carried them.
+MODEL_REVISION = 4
 
 
 @dataclass(frozen=True)

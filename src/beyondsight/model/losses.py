@@ -142,14 +142,16 @@ def match(
 ) -> list[tuple[Tensor, Tensor]]:
     """Assignment per sample: (query indices, target indices).
 
-    Hungarian on the cost in the module doc; with ``prev_gt_ids (B, K)`` (the GT track id each
-    propagated slot ``k < K`` was assigned to last frame) *track-consistent* first: a propagated slot
-    keeps its GT track while that track is among the targets, and the Hungarian assignment places
-    the other targets on the other slots (MOTR's tracklet-aware label assignment). Why: with
-    per-frame Hungarian alone, a fresh query that re-detects an actor competes with the propagated
-    instance of the same actor, and early in training the fresh one wins, so the propagated instance
-    is trained as a duplicate and the temporal path never learns to carry an actor (measured with
-    `benchmarks/probe_persistence.py`, docs/model.md).
+    Hungarian on the cost in the module doc. With ``prev_gt_ids (B, K)`` (the GT track id each
+    propagated slot ``k < K`` was assigned to last frame) an *unobservable* target whose track a
+    propagated slot carried is assigned to that slot first, and the Hungarian assignment places the
+    other targets on the other slots: the hypothesis that carried an actor into occlusion is the one
+    supervised to keep it (the paper's supervision at unobservable timestamps). Observable targets
+    always go through Hungarian, as in SparseDrive. Why not Hungarian alone: a hidden actor's
+    propagated slot then competes with any query that happens to lie closer, and the temporal path
+    learns to let actors go (measured with `benchmarks/probe_persistence.py`, docs/model.md). Why not
+    for observable targets too (MOTR's tracklet-aware assignment): with 3.75 epochs on 2 CPU cores it
+    made fresh and propagated queries conflict and cut mAP from 0.11 to 0.04 (docs/model.md).
     """
     out = []
     dim_w = det.anchor.new_tensor(cfg.match_dim_weights)
@@ -168,8 +170,9 @@ def match(
             out.append(hungarian(cost))
             continue
         k = prev_gt_ids.shape[1]
+        hidden_ids = None if t.track_ids is None else torch.where(t.observable, -2, t.track_ids)
         slots, rows = tracked_pairs(
-            prev_gt_ids[b], t.track_ids, det.anchor[b, :k, X : X + 2].detach(), t.boxes[:, :2]
+            prev_gt_ids[b], hidden_ids, det.anchor[b, :k, X : X + 2].detach(), t.boxes[:, :2]
         )
         free_q = torch.ones(cost.shape[0], dtype=torch.bool, device=cost.device)
         free_t = torch.ones(cost.shape[1], dtype=torch.bool, device=cost.device)
