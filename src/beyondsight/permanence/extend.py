@@ -162,29 +162,28 @@ def extrapolate_gaps(
     return ex, plausible_prefix(names, tt, xx, yy, ww, drivable=drivable)
 
 
-@lru_cache(maxsize=8)
-def _drivable_cached(dataroot: str, map_json: str, location: str) -> DrivableFn | None:
-    return drivable_area(dataroot, json.loads(map_json), location)
+@lru_cache(maxsize=16)
+def _map_cached(kind: str, dataroot: str, map_json: str, location: str) -> DrivableFn | MapContext | None:
+    load = drivable_area if kind == "drivable" else map_context
+    return load(dataroot, json.loads(map_json), location)
 
 
-def scene_drivable(work: SceneWork) -> DrivableFn | None:
+def _scene_map(work: SceneWork, kind: str) -> DrivableFn | MapContext | None:
+    """The scene's map as ``kind`` ("drivable" or "context"), loaded once per map; None without a map."""
     if work.map_spec is None:
         return None
     root, rec, location = work.map_spec
-    return _drivable_cached(root, json.dumps(rec, sort_keys=True), location)
+    return _map_cached(kind, root, json.dumps(rec, sort_keys=True), location)
 
 
-@lru_cache(maxsize=8)
-def _context_cached(dataroot: str, map_json: str, location: str) -> MapContext | None:
-    return map_context(dataroot, json.loads(map_json), location)
+def scene_drivable(work: SceneWork) -> DrivableFn | None:
+    """The drivable-area test of the scene's map, or None without a map."""
+    return _scene_map(work, "drivable")  # type: ignore[return-value]
 
 
 def scene_map_context(work: SceneWork) -> MapContext | None:
     """The map context of the scene's map (intersections, reference lines), or None without a map."""
-    if work.map_spec is None:
-        return None
-    root, rec, location = work.map_spec
-    return _context_cached(root, json.dumps(rec, sort_keys=True), location)
+    return _scene_map(work, "context")  # type: ignore[return-value]
 
 
 def fill_scene(work: SceneWork, prior: F.ForecastPrior | None) -> dict:
