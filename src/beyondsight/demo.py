@@ -22,6 +22,7 @@ import shutil
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -177,8 +178,16 @@ def demo(
 
 def annotations_sha1(data: str | os.PathLike[str], version: str) -> str:
     """SHA-1 of a version's ``sample_annotation.json``: which labels a model was trained on."""
+    path = Path(data) / version / "sample_annotation.json"
+    st = path.stat()
+    return _file_sha1(str(path.resolve()), st.st_size, st.st_mtime_ns)
+
+
+@lru_cache(maxsize=8)
+def _file_sha1(path: str, size: int, mtime_ns: int) -> str:
+    """Hashed once per file version (size and mtime are part of the key): two models share a version."""
     h = hashlib.sha1()
-    with open(Path(data) / version / "sample_annotation.json", "rb") as f:
+    with open(path, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()

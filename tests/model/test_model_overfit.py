@@ -11,10 +11,10 @@ from __future__ import annotations
 import math
 
 import torch
+from tiny_parts import SMALL
 
 from beyondsight.core.classes import DETECTION_NAMES
 from beyondsight.model import Batch, build_model
-from beyondsight.model.config import BEVConfig
 
 CAR, PEDESTRIAN = DETECTION_NAMES.index("car"), DETECTION_NAMES.index("pedestrian")
 SIZES = {CAR: (1.9, 4.5, 1.6), PEDESTRIAN: (0.7, 0.7, 1.8)}
@@ -79,17 +79,7 @@ def test_model_overfits_a_handful_of_frames_and_decodes_their_boxes() -> None:
     )
     model = build_model(
         "sim-small",
-        embed_dims=64,
-        num_heads=2,
-        num_groups=2,
-        num_anchors=64,
-        num_temp_instances=16,
-        num_decoder_layers=2,
-        bev=BEVConfig(
-            point_cloud_range=(-25.6, -25.6, -3.0, 25.6, 25.6, 5.0), grid=(64, 64), channels=(16, 32)
-        ),
-        num_motion_blocks=1,
-        num_decode=10,
+        **SMALL,
     )
     opt = torch.optim.AdamW(model.parameters(), lr=2e-3, weight_decay=1e-3)
     losses = []

@@ -12,10 +12,10 @@ from __future__ import annotations
 import math
 
 import torch
+from tiny_parts import SMALL
 
 from beyondsight.core.classes import DETECTION_NAMES
 from beyondsight.model import Batch, BeyondSightModel, build_model
-from beyondsight.model.config import BEVConfig
 
 CAR = DETECTION_NAMES.index("car")
 GROUND_Z = -1.0
@@ -74,17 +74,7 @@ def train(frames: list[Batch], **switches: bool) -> BeyondSightModel:
     torch.manual_seed(0)
     model = build_model(
         "sim-small",
-        embed_dims=64,
-        num_heads=2,
-        num_groups=2,
-        num_anchors=64,
-        num_temp_instances=16,
-        num_decoder_layers=2,
-        bev=BEVConfig(
-            point_cloud_range=(-25.6, -25.6, -3.0, 25.6, 25.6, 5.0), grid=(64, 64), channels=(16, 32)
-        ),
-        num_motion_blocks=1,
-        num_decode=10,
+        **SMALL,
         **switches,
     )
     opt = torch.optim.AdamW(model.parameters(), lr=2e-3, weight_decay=1e-3)

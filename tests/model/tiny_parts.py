@@ -23,6 +23,19 @@ TINY = dict(
     num_decode=10,
 )
 
+#: a model large enough to learn in the overfit / permanence tests, still fast on a CPU
+SMALL = dict(
+    embed_dims=64,
+    num_heads=2,
+    num_groups=2,
+    num_anchors=64,
+    num_temp_instances=16,
+    num_decoder_layers=2,
+    bev=BEVConfig(point_cloud_range=(-25.6, -25.6, -3.0, 25.6, 25.6, 5.0), grid=(64, 64), channels=(16, 32)),
+    num_motion_blocks=1,
+    num_decode=10,
+)
+
 
 class TinyBackbone(nn.Module):
     out_channels = (8, 8, 8, 8)

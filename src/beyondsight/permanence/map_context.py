@@ -189,23 +189,31 @@ def context_features(
 
 
 @lru_cache(maxsize=4)
-def _nuscenes_map_context(dataroot: str, location: str) -> MapContext:
+def nuscenes_map(dataroot: str, location: str):
+    """The devkit's `NuScenesMap` of a location, loaded once (it takes seconds)."""
     from nuscenes.map_expansion.map_api import NuScenesMap
 
-    return MapContext.from_nuscenes_map(NuScenesMap(dataroot=dataroot, map_name=location))
+    return NuScenesMap(dataroot=dataroot, map_name=location)
 
 
-def map_context(dataroot: str | Path, map_record: dict, location: str) -> MapContext | None:
-    """The map context of a log's map, or None when the dataset has no usable map.
-
-    The same sources as `plausibility.drivable_area`: the simulator's ``maps/<token>.json``, or
-    the nuScenes map expansion ``maps/expansion/<location>.json``.
-    """
+def map_source(dataroot: str | Path, map_record: dict, location: str) -> tuple[str, object] | None:
+    """Where a log's map comes from: ``("sim", drivable rectangles (R, 4))`` from the simulator's
+    ``maps/<token>.json`` beside the raster, ``("nuscenes", NuScenesMap)`` from the map expansion
+    ``maps/expansion/<location>.json``, or None when the dataset has no usable map."""
     root = Path(dataroot)
     sim_json = (root / map_record["filename"]).with_suffix(".json")
     if sim_json.exists():
         town = json.loads(sim_json.read_text())
-        return MapContext.from_rectangles(np.asarray(town["drivable"], dtype=np.float64))
+        return "sim", np.asarray(town["drivable"], dtype=np.float64).reshape(-1, 4)
     if (root / "maps" / "expansion" / f"{location}.json").exists():
-        return _nuscenes_map_context(str(root), location)
+        return "nuscenes", nuscenes_map(str(root), location)
     return None
+
+
+def map_context(dataroot: str | Path, map_record: dict, location: str) -> MapContext | None:
+    """The map context of a log's map (`map_source`), or None when the dataset has no usable map."""
+    source = map_source(dataroot, map_record, location)
+    if source is None:
+        return None
+    kind, data = source
+    return MapContext.from_rectangles(data) if kind == "sim" else MapContext.from_nuscenes_map(data)

@@ -18,7 +18,6 @@ back, and is dropped if the fallback fails too.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from pathlib import Path
 
@@ -26,6 +25,7 @@ import numpy as np
 import shapely
 
 from ..core.geometry import NDArrayFloat, wrap_angle
+from .map_context import map_source
 
 #: m/s per detection class: well above anything legal in a city, far below a label glitch.
 SPEED_LIMIT: dict[str, float] = {
@@ -121,22 +121,18 @@ def _polygon_fn(geom) -> DrivableFn:
 
 
 def drivable_area(dataroot: str | Path, map_record: dict, location: str) -> DrivableFn | None:
-    """The drivable-area test of a log's map, or None when the dataset has no usable map.
+    """The drivable-area test of a log's map (`map_context.map_source`), or None without a map.
 
-    Simulator: ``maps/<token>.json`` beside the map raster (drivable rectangles). Real nuScenes: the
-    map expansion ``maps/expansion/<location>.json`` via the devkit's `NuScenesMap`.
+    Simulator: the drivable rectangles of ``maps/<token>.json``. Real nuScenes: the drivable-area
+    polygons of the map expansion via the devkit's `NuScenesMap`.
     """
-    root = Path(dataroot)
-    sim_json = (root / map_record["filename"]).with_suffix(".json")
-    if sim_json.exists():
-        town = json.loads(sim_json.read_text())
-        return _rectangles_fn(np.asarray(town["drivable"], dtype=np.float64).reshape(-1, 4))
-    if (root / "maps" / "expansion" / f"{location}.json").exists():
-        from nuscenes.map_expansion.map_api import NuScenesMap
-
-        nmap = NuScenesMap(dataroot=str(root), map_name=location)
-        polys = []
-        for rec in nmap.drivable_area:
-            polys += [nmap.extract_polygon(t) for t in rec["polygon_tokens"]]
-        return _polygon_fn(shapely.union_all(polys)) if polys else None
-    return None
+    source = map_source(dataroot, map_record, location)
+    if source is None:
+        return None
+    kind, data = source
+    if kind == "sim":
+        return _rectangles_fn(data)
+    polys = []
+    for rec in data.drivable_area:
+        polys += [data.extract_polygon(t) for t in rec["polygon_tokens"]]
+    return _polygon_fn(shapely.union_all(polys)) if polys else None
