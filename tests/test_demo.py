@@ -17,7 +17,13 @@ TINY = {
 def test_demo_quick_end_to_end(tmp_path: Path) -> None:
     logs: list[str] = []
     cfg = DemoConfig(
-        scenes=3, n_keyframes=6, max_steps=1, stage1_epochs=1, stage2_epochs=1, model_overrides=TINY
+        scenes=3,
+        n_keyframes=6,
+        max_steps=1,
+        stage1_epochs=1,
+        stage2_epochs=1,
+        model_overrides=TINY,
+        ablations=("prior",),
     )
     report = demo(tmp_path / "w", cfg, retrain=True, log=logs.append)
     work = tmp_path / "w"
@@ -26,7 +32,8 @@ def test_demo_quick_end_to_end(tmp_path: Path) -> None:
     for title in ("Open-loop planning", "Observability-conditioned (unobs)", "Label quality", "Adaptive matching",
                   "Object permanence by occlusion duration", "Ablation"):  # fmt: skip
         assert title in page
-    for name in ("baseline-standard", "baseline-permanence", "beyondsight"):
+    assert "+ Temporal prior (permanence annotations)" in page
+    for name in ("baseline-standard", "baseline-permanence", "beyondsight", "ablation-prior"):
         m = json.loads((work / name / "metrics.json").read_text())
         assert {"nuscenes", "obs", "unobs", "all"} <= set(m["detection"])
         assert "trained in this run" in page

@@ -239,7 +239,12 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--retrain", action="store_true", help="train the models even if checkpoints are committed"
     )
-    p.add_argument("--ablations", default="", help="comma-separated extra ablation rows to train")
+    p.add_argument(
+        "--ablations",
+        default=None,
+        help="comma-separated ablation rows besides the three models ('' for none; default: "
+        "prior,prior-fusion,prior-fusion-unobs, none with --quick)",
+    )
     p.set_defaults(func=_run_demo)
 
 
@@ -249,7 +254,7 @@ def _run_demo(args: argparse.Namespace) -> None:
     from .demo import DemoConfig, demo
 
     cfg = DemoConfig.quick() if args.quick else DemoConfig()
-    if args.ablations:
+    if args.ablations is not None:
         cfg = replace(cfg, ablations=tuple(a for a in args.ablations.split(",") if a))
     demo(args.work_dir, cfg, retrain=args.retrain)
 

@@ -54,7 +54,9 @@ class DemoConfig:
     stage2_epochs: float = 0.75
     max_steps: int | None = None
     batch_size: int = 2
-    ablations: tuple[str, ...] = ()
+    #: further rows of the paper's ablation table (permanence annotations); the default demo takes
+    #: them from committed checkpoints like the three main models
+    ablations: tuple[str, ...] = ("prior", "prior-fusion", "prior-fusion-unobs")
     #: sim-small with a narrower FFN and one motion block: 4.2 M parameters, an 8.4 MB fp16 checkpoint
     model_overrides: dict = field(default_factory=lambda: dict(DEMO_OVERRIDES))
     #: trainings run side by side (one thread each; the machine has 2 cores)
@@ -62,7 +64,7 @@ class DemoConfig:
 
     @classmethod
     def quick(cls) -> DemoConfig:
-        return cls(scenes=8, n_keyframes=20, stage1_epochs=1.0, stage2_epochs=0.5, max_steps=60)
+        return cls(scenes=8, n_keyframes=20, stage1_epochs=1.0, stage2_epochs=0.5, max_steps=60, ablations=())
 
 
 def demo(

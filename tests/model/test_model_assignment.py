@@ -41,8 +41,12 @@ def test_hidden_actor_stays_with_its_slot_and_the_rest_is_hungarian() -> None:
     (qi, ti), = match(det, [_targets()], LossConfig(), prev)  # fmt: skip
     assert dict(zip(ti.tolist(), qi.tolist(), strict=True)) == {0: 1, 1: 0}
     ids = assigned_track_ids(det, [_targets()], [(qi, ti)])
-    # slot 1 is 4.2 m from its GT: kept this frame (keep gate 5 m) but not recorded (record gate 2 m)
+    # slot 1 is 4.2 m from its GT: a fresh Hungarian match this far would not be recorded (record
+    # gate 2 m) ...
     assert ids is not None and ids.tolist() == [[9, -1, -1, -1]]
+    # ... but slot 1 carried track 7 already: the assignment survives the drift
+    ids = assigned_track_ids(det, [_targets()], [(qi, ti)], prev)
+    assert ids is not None and ids.tolist() == [[9, 7, -1, -1]]
     det.anchor[0, 1, :2] = torch.tensor([6.0, 0.0])  # drifted beyond the keep gate: Hungarian decides
     (qi, ti), = match(det, [_targets()], LossConfig(), prev)  # fmt: skip
     assert dict(zip(ti.tolist(), qi.tolist(), strict=True)) == {0: 2, 1: 0}
@@ -65,3 +69,15 @@ def test_cached_instances_carry_the_track_of_the_slot_they_came_from() -> None:
     assert new.source is not None and new.source.tolist() == [[1, 3]]
     assert new.gt_ids is not None and new.gt_ids.tolist() == [[8, -1]]
     assert new.reset(torch.tensor([True])).gt_ids.tolist() == [[-1, -1]]
+
+
+def test_a_hidden_actor_no_slot_carried_is_left_out_when_asked() -> None:
+    prev = torch.tensor([[-1, -1, -1, 5]])  # nobody carried track 7 (hidden) into this frame
+    (qi, ti), = match(_det(), [_targets()], LossConfig(), prev)  # fmt: skip
+    assert dict(zip(ti.tolist(), qi.tolist(), strict=True)) == {0: 2, 1: 0}
+    (qi, ti), = match(_det(), [_targets()], LossConfig(uncarried_hidden="ignore"), prev)  # fmt: skip
+    assert dict(zip(ti.tolist(), qi.tolist(), strict=True)) == {1: 0}
+    # a carried hidden actor is still a target
+    prev = torch.tensor([[-1, -1, 7, 5]])
+    (qi, ti), = match(_det(), [_targets()], LossConfig(uncarried_hidden="ignore"), prev)  # fmt: skip
+    assert dict(zip(ti.tolist(), qi.tolist(), strict=True)) == {0: 2, 1: 0}

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
+import pytest
 import torch
 from tiny_parts import TINY
 
@@ -11,7 +13,7 @@ from beyondsight.model import Batch, build_model
 from beyondsight.model.anchors import AnchorEncoder, encode_boxes
 from beyondsight.model.batch import DetOutput
 from beyondsight.model.config import preset
-from beyondsight.model.fusion import PosteriorFusionDecoder, select_proposals
+from beyondsight.model.fusion import PosteriorFusionDecoder, same_actor_radius, select_proposals
 from beyondsight.model.instance_bank import TemporalState
 from beyondsight.model.prior import TemporalPriorDecoder, position_at
 
@@ -85,19 +87,46 @@ def test_fusion_keeps_the_more_confident_proposal_per_propagated_actor() -> None
         anchor=torch.full((b, k, 11), 1.0),
         feature=torch.full((b, k, d), 1.0),
     )
+    obs_anchor = torch.full((b, n, 11), 2.0)
+    obs_anchor[0, 1:, :2] = 30.0  # the other actor and the confident new detections are elsewhere
     obs = DetOutput(
         cls=torch.tensor([[[0.0, -9.0], [0.0, -9.0], [5.0, -9.0], [5.0, -9.0]]]),
-        anchor=torch.full((b, n, 11), 2.0),
+        anchor=obs_anchor,
         feature=torch.full((b, n, d), 2.0),
     )
     feature, anchor, cls, take = select_proposals(prior, obs, torch.tensor([True]))
     assert take.tolist() == [[True, False]]
     assert feature[0, :, 0].tolist() == [1.0, 2.0, 2.0, 2.0]
-    assert anchor[0, :, 0].tolist() == [1.0, 2.0, 2.0, 2.0]
+    assert anchor[0, :, 2].tolist() == [1.0, 2.0, 2.0, 2.0]
     torch.testing.assert_close(cls[0, 0], prior.cls[0, 0])
     torch.testing.assert_close(cls[0, 1:], obs.cls[0, 1:])
     _, _, _, take = select_proposals(prior, obs, torch.tensor([False]))
     assert not bool(take.any())  # no history: the observation stands
+
+
+def test_fusion_drops_the_prior_copy_of_an_actor_a_new_query_observes() -> None:
+    # prior slot 0: a car at the origin; observation slot 0 lost it, but new query 2 sees it 1 m
+    # away, more confidently than the prior: the prior's copy is a duplicate, not a hidden actor
+    car = encode_boxes(torch.tensor([0.0, 0, 0, 1.9, 4.6, 1.7, 0, 0, 0]))
+    prior = DetOutput(
+        cls=torch.tensor([[[2.0]]]), anchor=car[None, None].clone(), feature=torch.ones(1, 1, 3)
+    )
+    obs_anchor = car.expand(1, 3, 11).clone()
+    obs_anchor[0, 1, 0] = 20.0
+    obs_anchor[0, 2, 0] = 1.0
+    obs = DetOutput(
+        cls=torch.tensor([[[-3.0], [4.0], [3.0]]]), anchor=obs_anchor, feature=torch.zeros(1, 3, 3)
+    )
+    assert select_proposals(prior, obs, torch.tensor([True]))[3].tolist() == [[False]]
+    obs.cls[0, 2, 0] = -1.6  # 0.17: below the prior (0.88) and below 0.2: not a detection of its own
+    assert select_proposals(prior, obs, torch.tensor([True]))[3].tolist() == [[True]]
+    obs.cls[0, 2, 0] = 3.0
+    obs_anchor[0, 2, 0] = 3.0  # beyond a car's radius (2.5 m): another actor; the prior is kept
+    assert select_proposals(prior, obs, torch.tensor([True]))[3].tolist() == [[True]]
+    # a pedestrian's radius is 1 m
+    ped = encode_boxes(torch.tensor([0.0, 0, 0, 0.7, 0.7, 1.7, 0, 0, 0]))
+    assert same_actor_radius(ped).item() == 1.0
+    assert same_actor_radius(car).item() == pytest.approx(0.5 * math.hypot(1.9, 4.6), abs=1e-4)
 
 
 def test_fusion_decoder_outputs_the_posterior_and_observability() -> None:
@@ -131,9 +160,9 @@ def test_untrained_prior_and_fusion_keep_the_cached_confidence() -> None:
     dt = torch.tensor([0.5])
     out = prior(s, torch.eye(4)[None], dt, enc)
     torch.testing.assert_close(out.cls, s.cls)
-    obs = DetOutput(
-        cls=torch.randn(1, 24, 10) * 3, anchor=torch.randn(1, 24, 11), feature=torch.randn(1, 24, 32)
-    )
+    obs_anchor = torch.randn(1, 24, 11)
+    obs_anchor[..., :2] += 20.0  # away from the propagated actors: none of them is observed
+    obs = DetOutput(cls=torch.randn(1, 24, 10) * 3, anchor=obs_anchor, feature=torch.randn(1, 24, 32))
     post, _, take = fusion(out, obs, s.valid, enc, dt)
     assert take is not None and bool(take.any()) and not bool(take.all())
     expected = torch.cat([torch.where(take[..., None], out.cls, obs.cls[:, :12]), obs.cls[:, 12:]], 1)

@@ -133,3 +133,18 @@ def test_exported_checkpoint_is_half_precision_and_loads(data: Path, tmp_path: P
     for (k, a), b in zip(model.state_dict().items(), full.state_dict().values(), strict=True):
         assert a.dtype == b.dtype, k
         assert torch.allclose(a, b, atol=1e-2, rtol=1e-2), k
+
+
+def test_loss_overrides_reach_the_model_and_survive_the_checkpoint(data: Path, tmp_path: Path) -> None:
+    from beyondsight.train.loop import model_overrides
+
+    over = model_overrides({"loss": {"uncarried_hidden": "ignore", "box_dim_weights": [1.0] * 10}})
+    assert over["loss"].uncarried_hidden == "ignore" and over["loss"].box_dim_weights == (1.0,) * 10
+    assert over["loss"].cls_weight == 2.0  # fields not named keep their defaults
+    with pytest.raises(ValueError, match="uncarried_hidden"):
+        model_overrides({"loss": {"uncarried_hidden": "drop"}})
+    cfg = TrainConfig(
+        batch_size=2, max_steps=1, model_overrides=TINY | {"loss": {"uncarried_hidden": "ignore"}}
+    )
+    model, _ = load_model(train(data, "v1.0-sim-permanence", tmp_path / "o", cfg))
+    assert model.cfg.loss.uncarried_hidden == "ignore"

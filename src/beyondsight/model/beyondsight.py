@@ -269,7 +269,9 @@ class BeyondSightModel(nn.Module):
         post_targets, post_matches = (
             (g_all, fusion_matches) if fusion_matches is not None else (g_obs, obs_matches)
         )
-        outputs.posterior_gt_ids = assigned_track_ids(outputs.posterior, post_targets, post_matches)
+        outputs.posterior_gt_ids = assigned_track_ids(
+            outputs.posterior, post_targets, post_matches, prev if fusion_matches is not None else None
+        )
         if stage >= 2:
             if outputs.motion_cls is None or outputs.motion_reg is None:
                 raise ValueError("stage 2 needs outputs of forward(..., stage=2)")

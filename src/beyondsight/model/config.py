@@ -31,8 +31,9 @@ from beyondsight.core.classes import DETECTION_NAMES
 
 #: bumped whenever a code change alters what trained weights mean (a checkpoint made before it would
 #: load but compute something else, or training now makes other weights); committed checkpoints record
-#: it. 2: residual existence logits; 4: hidden actors stay with the slot that carried them.
-MODEL_REVISION = 4
+#: it. 2: residual existence logits; 4: hidden actors stay with the slot that carried them;
+#: 5: ... through drift (a carried assignment is recorded whatever the distance).
+MODEL_REVISION = 5
 
 
 @dataclass(frozen=True)
@@ -85,6 +86,16 @@ class LossConfig:
     plan_cls_weight: float = 0.5
     plan_reg_weight: float = 1.0
     ego_status_weight: float = 1.0
+    #: prior / fusion targets: what becomes of an unobservable actor that no propagated slot
+    #: carried (`losses.match`): "hungarian" matches it like any target; "ignore" leaves it out
+    #: (no query has any evidence of it, so matching one teaches the model to hallucinate).
+    uncarried_hidden: Literal["hungarian", "ignore"] = "hungarian"
+
+    def __post_init__(self) -> None:
+        if self.uncarried_hidden not in ("hungarian", "ignore"):
+            raise ValueError(
+                f"uncarried_hidden must be 'hungarian' or 'ignore', not {self.uncarried_hidden!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -117,6 +128,9 @@ class ModelConfig:
     prior_layers: int = 1
     prior_ffn_dims: int = 128
     fusion_ffn_dims: int = 128
+    #: the fusion keeps a propagated actor's prior only while no other observation query on it
+    #: reaches min(prior confidence, this) (`fusion.select_proposals`).
+    fusion_observed_threshold: float = 0.2
     # --- motion and planning ---
     fut_ts: int = 12
     fut_mode: int = 6

@@ -4,7 +4,13 @@ The Observation Decoder's slot ``i < K`` continues propagated actor ``i`` (see `
 the two proposals of an actor are aligned by slot. For every propagated actor of a sample with
 history, the proposal (prior or observation) with the higher class confidence
 (``max_c sigmoid(cls)``) is kept — feature, anchor and all; the other ``N - K`` slots are the
-observation's new detections. The class logits of the kept proposal are the base of the posterior's
+observation's new detections. An actor is *observed*, and its prior copy a duplicate that is not
+kept, when another observation query on it (centre within the prior box's circumscribed circle,
+`same_actor_radius`) reaches ``min(prior confidence, fusion_observed_threshold)`` (0.2, SparseDrive's
+tracking threshold: confident enough to be a detection of its own). Why: slot-only selection kept
+the prior copy of every actor a fresh query had re-detected (3,051 of the 4,481 prior-kept slots
+above 0.3 over four training scenes were such duplicates, 733 were actors); the refine head then
+learned to lower every prior-kept slot and hidden actors faded (docs/model.md). The class logits of the kept proposal are the base of the posterior's
 (the refine head's class layer starts at zero, `prior.residual_logits`), so the posterior starts as
 the more confident proposal and refines it. A final refinement stage follows: self-attention over all N queries,
 norm, a two-layer MLP, norm, and a refine head (boxes, classes, centerness/yawness) — plus the
@@ -20,20 +26,50 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+from beyondsight.model.anchors import L, W, X, Y
 from beyondsight.model.batch import DetOutput
 from beyondsight.model.config import ModelConfig
 from beyondsight.model.detection import RefineModule
 from beyondsight.model.prior import QueryLayer, residual_logits
 
+#: bounds (metres) of the radius within which an observation query counts as the same actor.
+SAME_ACTOR_RADIUS_M = (1.0, 2.5)
+
+
+def same_actor_radius(anchor: Tensor) -> Tensor:
+    """``(..., 11)`` anchors -> ``(...)`` radius of the box's circumscribed circle in BEV, clamped to
+    `SAME_ACTOR_RADIUS_M` (a car 2.5 m, a pedestrian 1 m: its propagated centre is about 1 m off)."""
+    half_diag = 0.5 * anchor[..., W : L + 1].exp().norm(dim=-1)
+    return half_diag.clamp(*SAME_ACTOR_RADIUS_M)
+
+
+def other_observation(prior_anchor: Tensor, obs: DetOutput) -> Tensor:
+    """``(B, K)``: per propagated actor ``i``, the highest confidence of an observation query other
+    than its own slot ``i`` whose centre lies within `same_actor_radius` of the prior's centre
+    (0 when none does)."""
+    k = prior_anchor.shape[1]
+    conf = obs.cls.sigmoid().max(dim=-1).values  # (B, N)
+    d = torch.cdist(prior_anchor[..., X : Y + 1], obs.anchor[..., X : Y + 1])  # (B, K, N)
+    near = d <= same_actor_radius(prior_anchor)[..., None]
+    near[..., :k] &= ~torch.eye(k, dtype=torch.bool, device=near.device)
+    return torch.where(near, conf[:, None, :], torch.zeros_like(d)).max(dim=-1).values
+
 
 def select_proposals(
-    prior: DetOutput, obs: DetOutput, valid: Tensor
+    prior: DetOutput, obs: DetOutput, valid: Tensor, observed_threshold: float = 0.2
 ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """Per propagated slot, the more confident proposal: ``(feature, anchor, cls, take_prior (B, K))``."""
+    """Per propagated actor, the more confident proposal: ``(feature, anchor, cls, take_prior (B, K))``.
+
+    The prior is kept where it is more confident than the actor's own observation slot and no other
+    observation query on the actor (`other_observation`) reaches ``min(prior confidence,
+    observed_threshold)``: such a query means the actor is observed, and the prior is its duplicate.
+    """
     k = prior.feature.shape[1]
     conf_prior = prior.cls.sigmoid().max(dim=-1).values
-    conf_obs = obs.cls[:, :k].sigmoid().max(dim=-1).values
-    take = valid[:, None] & (conf_prior > conf_obs)
+    conf_own = obs.cls[:, :k].sigmoid().max(dim=-1).values
+    other = other_observation(prior.anchor.detach(), obs).detach()
+    observed = other >= conf_prior.detach().clamp(max=observed_threshold)
+    take = valid[:, None] & (conf_prior > conf_own) & ~observed
     m = take[..., None]
     feature = torch.cat([torch.where(m, prior.feature, obs.feature[:, :k]), obs.feature[:, k:]], dim=1)
     anchor = torch.cat([torch.where(m, prior.anchor, obs.anchor[:, :k]), obs.anchor[:, k:]], dim=1)
@@ -48,6 +84,7 @@ class PosteriorFusionDecoder(nn.Module):
         super().__init__()
         d = cfg.embed_dims
         self.layer = QueryLayer(d, cfg.num_heads, cfg.fusion_ffn_dims, cfg.dropout)
+        self.observed_threshold = cfg.fusion_observed_threshold
         self.head = residual_logits(RefineModule(d, cfg.num_classes, with_quality=True, loops=(1, 1)))
         self.observability = (
             nn.Sequential(nn.Linear(d, d // 2), nn.ReLU(inplace=True), nn.Linear(d // 2, 1))
@@ -67,7 +104,7 @@ class PosteriorFusionDecoder(nn.Module):
         if prior is None:
             feature, anchor, base, take = obs.feature, obs.anchor, obs.cls, None
         else:
-            feature, anchor, base, take = select_proposals(prior, obs, valid)
+            feature, anchor, base, take = select_proposals(prior, obs, valid, self.observed_threshold)
         pos = anchor_encoder(anchor)
         feature = self.layer(feature, pos)
         anchor, delta, quality = self.head(feature, anchor, pos, dt)

@@ -178,6 +178,8 @@ def match(
         free_t = torch.ones(cost.shape[1], dtype=torch.bool, device=cost.device)
         free_q[slots] = False
         free_t[rows] = False
+        if cfg.uncarried_hidden == "ignore":
+            free_t &= t.observable  # a hidden actor no slot carried: nothing to keep, not a target
         qf, tf = free_q.nonzero().squeeze(-1), free_t.nonzero().squeeze(-1)
         qi, ti = hungarian(cost[qf][:, tf])
         out.append((torch.cat([slots, qf[qi]]), torch.cat([rows, tf[ti]])))
@@ -185,19 +187,30 @@ def match(
 
 
 def assigned_track_ids(
-    det: DetOutput, targets: list[Targets], matches: list[tuple[Tensor, Tensor]]
+    det: DetOutput,
+    targets: list[Targets],
+    matches: list[tuple[Tensor, Tensor]],
+    prev_gt_ids: Tensor | None = None,
 ) -> Tensor | None:
     """``(B, N)`` GT track id of each query under ``matches`` (-1 unassigned); None without ids.
 
-    ``det`` (the matched output): only matches whose centre lies within `TRACK_RECORD_GATE_M` of
-    the GT are recorded."""
+    ``det`` (the matched output): a match is recorded when its centre lies within
+    `TRACK_RECORD_GATE_M` of the GT, or when the query is a propagated slot that already carried
+    that track (``prev_gt_ids (B, K)``): a hidden actor's assignment then survives the drift of a
+    long occlusion (`match` still drops it beyond `TRACK_KEEP_GATE_M`). Without the second rule,
+    more than half of the hidden training targets lost their carrier (docs/model.md)."""
     if any(t.track_ids is None for t in targets):
         return None
     ids = torch.full(det.cls.shape[:2], -1, dtype=torch.long, device=det.cls.device)
     for b, (t, (qi, ti)) in enumerate(zip(targets, matches, strict=True)):
         assert t.track_ids is not None
-        close = (det.anchor[b, qi, X : X + 2].detach() - t.boxes[ti, :2]).norm(dim=-1) <= TRACK_RECORD_GATE_M
-        ids[b, qi[close]] = t.track_ids[ti[close]]
+        tid = t.track_ids[ti]
+        keep = (det.anchor[b, qi, X : X + 2].detach() - t.boxes[ti, :2]).norm(dim=-1) <= TRACK_RECORD_GATE_M
+        if prev_gt_ids is not None:
+            k = prev_gt_ids.shape[1]
+            carried = (qi < k) & (prev_gt_ids[b, qi.clamp(max=k - 1)] == tid) & (tid >= 0)
+            keep = keep | carried
+        ids[b, qi[keep]] = tid[keep]
     return ids
 
 

@@ -72,12 +72,18 @@ class TrainConfig:
 
 
 def model_overrides(overrides: dict) -> dict:
-    """Overrides as stored in JSON (nested ``bev`` as a dict, lists for tuples) -> `ModelConfig` fields."""
-    from ..model.config import BEVConfig
+    """Overrides as stored in JSON (nested ``bev`` / ``loss`` as dicts, lists for tuples) -> `ModelConfig`
+    fields; ``loss`` overrides only the fields it names."""
+    from ..model.config import BEVConfig, LossConfig
+
+    def tuples(d: dict) -> dict:
+        return {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
 
     out = dict(overrides)
     if isinstance(out.get("bev"), dict):
-        out["bev"] = BEVConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in out["bev"].items()})
+        out["bev"] = BEVConfig(**tuples(out["bev"]))
+    if isinstance(out.get("loss"), dict):
+        out["loss"] = LossConfig(**tuples(out["loss"]))
     return out
 
 

@@ -22,7 +22,19 @@ NAMES = {
     "baseline-standard": "SparseDrive (standard annotations)",
     "baseline-permanence": "SparseDrive (permanence annotations)",
     "beyondsight": "BeyondSight",
+    "ablation-prior": "+ Temporal prior (permanence annotations)",
+    "ablation-prior-fusion": "+ Posterior fusion",
+    "ablation-prior-fusion-unobs": "+ Unobs. supervision",
 }
+#: the paper's ablation order: cumulative additions from the baseline to the full model
+ABLATION_ORDER = (
+    "baseline-standard",
+    "baseline-permanence",
+    "ablation-prior",
+    "ablation-prior-fusion",
+    "ablation-prior-fusion-unobs",
+    "beyondsight",
+)
 
 
 def _f(v, digits: int = 3) -> str:
@@ -91,7 +103,9 @@ def _observability(metrics: dict[str, dict]) -> str:
 
 def _ablation(metrics: dict[str, dict]) -> str:
     rows = []
-    for name, m in metrics.items():
+    rank = {n: i for i, n in enumerate(ABLATION_ORDER)}
+    for name in sorted(metrics, key=lambda n: rank.get(n, len(rank))):
+        m = metrics[name]
         rows.append([NAMES.get(name, name), _f(_get(m, "detection", "obs", "mAP")), _f(_get(m, "detection", "unobs", "mAP")),
                      _f(_get(m, "detection", "all", "mAP")), _f(_get(m, "planning", "all", "L2", "avg"), 2),
                      _pct(_get(m, "planning", "all", "collision_obs", "avg"))])  # fmt: skip
