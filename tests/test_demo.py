@@ -6,12 +6,7 @@ import json
 from pathlib import Path
 
 from beyondsight.demo import DemoConfig, demo
-
-TINY = {
-    "embed_dims": 32, "num_heads": 2, "num_anchors": 32, "num_decoder_layers": 2, "num_temp_instances": 16,
-    "num_decode": 20, "num_det_keys": 8, "prior_ffn_dims": 32, "fusion_ffn_dims": 32,
-    "bev": {"grid": [32, 32], "channels": [16, 32]},
-}  # fmt: skip
+from train_overrides import TINY
 
 
 def test_demo_quick_end_to_end(tmp_path: Path) -> None:

@@ -17,13 +17,7 @@ from beyondsight.sim.simulate import SimConfig, simulate
 from beyondsight.train.dataset import SceneDataset, command_from_future
 from beyondsight.train.loop import TrainConfig, load_model, stream_schedule, train
 from beyondsight.train.predict import predict
-
-#: a model small enough to train a few steps in seconds
-TINY = {
-    "embed_dims": 32, "num_heads": 2, "num_anchors": 32, "num_decoder_layers": 2, "num_temp_instances": 16,
-    "num_decode": 20, "num_det_keys": 8, "prior_ffn_dims": 32, "fusion_ffn_dims": 32,
-    "bev": {"grid": [32, 32], "channels": [16, 32]},
-}  # fmt: skip
+from train_overrides import TINY
 
 
 @pytest.fixture(scope="module")

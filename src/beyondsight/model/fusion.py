@@ -43,16 +43,15 @@ def same_actor_radius(anchor: Tensor) -> Tensor:
     return half_diag.clamp(*SAME_ACTOR_RADIUS_M)
 
 
-def other_observation(prior_anchor: Tensor, obs: DetOutput) -> Tensor:
-    """``(B, K)``: per propagated actor ``i``, the highest confidence of an observation query other
-    than its own slot ``i`` whose centre lies within `same_actor_radius` of the prior's centre
-    (0 when none does)."""
+def other_observation(prior_anchor: Tensor, obs_anchor: Tensor, obs_conf: Tensor) -> Tensor:
+    """``(B, K)``: per propagated actor ``i``, the highest confidence (``obs_conf (B, N)``) of an
+    observation query other than its own slot ``i`` whose centre lies within `same_actor_radius` of
+    the prior's centre (0 when none does)."""
     k = prior_anchor.shape[1]
-    conf = obs.cls.sigmoid().max(dim=-1).values  # (B, N)
-    d = torch.cdist(prior_anchor[..., X : Y + 1], obs.anchor[..., X : Y + 1])  # (B, K, N)
+    d = torch.cdist(prior_anchor[..., X : Y + 1], obs_anchor[..., X : Y + 1])  # (B, K, N)
     near = d <= same_actor_radius(prior_anchor)[..., None]
     near[..., :k] &= ~torch.eye(k, dtype=torch.bool, device=near.device)
-    return torch.where(near, conf[:, None, :], torch.zeros_like(d)).max(dim=-1).values
+    return torch.where(near, obs_conf[:, None, :], torch.zeros_like(d)).max(dim=-1).values
 
 
 def select_proposals(
@@ -65,11 +64,11 @@ def select_proposals(
     observed_threshold)``: such a query means the actor is observed, and the prior is its duplicate.
     """
     k = prior.feature.shape[1]
-    conf_prior = prior.cls.sigmoid().max(dim=-1).values
-    conf_own = obs.cls[:, :k].sigmoid().max(dim=-1).values
-    other = other_observation(prior.anchor.detach(), obs).detach()
-    observed = other >= conf_prior.detach().clamp(max=observed_threshold)
-    take = valid[:, None] & (conf_prior > conf_own) & ~observed
+    conf_prior = prior.cls.detach().sigmoid().max(dim=-1).values
+    conf_obs = obs.cls.detach().sigmoid().max(dim=-1).values  # (B, N)
+    other = other_observation(prior.anchor.detach(), obs.anchor.detach(), conf_obs)
+    observed = other >= conf_prior.clamp(max=observed_threshold)
+    take = valid[:, None] & (conf_prior > conf_obs[:, :k]) & ~observed
     m = take[..., None]
     feature = torch.cat([torch.where(m, prior.feature, obs.feature[:, :k]), obs.feature[:, k:]], dim=1)
     anchor = torch.cat([torch.where(m, prior.anchor, obs.anchor[:, :k]), obs.anchor[:, k:]], dim=1)

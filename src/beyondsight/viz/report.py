@@ -18,23 +18,15 @@ import numpy as np
 from ..core.geometry import box_corners_bev, quaternion_to_yaw
 from ..core.io import save_figure_atomic, write_text_atomic
 
+#: row labels, in the paper's ablation order (cumulative additions from the baseline to the full model)
 NAMES = {
     "baseline-standard": "SparseDrive (standard annotations)",
     "baseline-permanence": "SparseDrive (permanence annotations)",
-    "beyondsight": "BeyondSight",
     "ablation-prior": "+ Temporal prior (permanence annotations)",
     "ablation-prior-fusion": "+ Posterior fusion",
     "ablation-prior-fusion-unobs": "+ Unobs. supervision",
+    "beyondsight": "BeyondSight",
 }
-#: the paper's ablation order: cumulative additions from the baseline to the full model
-ABLATION_ORDER = (
-    "baseline-standard",
-    "baseline-permanence",
-    "ablation-prior",
-    "ablation-prior-fusion",
-    "ablation-prior-fusion-unobs",
-    "beyondsight",
-)
 
 
 def _f(v, digits: int = 3) -> str:
@@ -103,7 +95,7 @@ def _observability(metrics: dict[str, dict]) -> str:
 
 def _ablation(metrics: dict[str, dict]) -> str:
     rows = []
-    rank = {n: i for i, n in enumerate(ABLATION_ORDER)}
+    rank = {n: i for i, n in enumerate(NAMES)}
     for name in sorted(metrics, key=lambda n: rank.get(n, len(rank))):
         m = metrics[name]
         rows.append([NAMES.get(name, name), _f(_get(m, "detection", "obs", "mAP")), _f(_get(m, "detection", "unobs", "mAP")),
