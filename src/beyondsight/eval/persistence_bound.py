@@ -1,0 +1,116 @@
+"""How much mAP_unobs a perfect temporal path could add to a model's own detections: an upper bound.
+
+A temporal model can only carry into occlusion what its detector saw. This module adds, to a
+results file, one prediction at the *true* box of every unobservable GT box whose actor was
+detected (same class, centre within ``radius_m``) at its last observable keyframe, and leaves every
+original prediction, false positives included, in place. Evaluated like any submission, that is the
+mAP_unobs of a model whose temporal path is perfect in position and never forgets, on top of the
+given detector:
+
+- ``score="last_sight"``: the added box gets the score of that last detection. The temporal path
+  keeps what the detector believed when it last saw the actor.
+- ``score="one"``: score 1.0. The temporal path is also perfectly confident, so the hidden actors
+  rank above every false positive.
+
+When even the ``"one"`` bound lies below a target, no change to the temporal path alone can reach
+it: the detector must first see more actors before they are hidden. This is a diagnostic with no
+counterpart in the paper or the devkit, so it is written here.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+
+from .inputs import EvalInputError, _read_json, load_gt, load_results
+from .matching import candidate_pairs
+
+Score = Literal["last_sight", "one"]
+
+
+@dataclass(frozen=True)
+class BoundCounts:
+    """``hidden``: unobservable GT boxes; ``seen``: those whose actor was detected at its last
+    observable keyframe (the boxes the bound adds)."""
+
+    hidden: int
+    seen: int
+
+
+def last_sight_scores(
+    gt: Mapping[str, Any] | str | os.PathLike[str],
+    results: Mapping[str, Any] | str | os.PathLike[str],
+    radius_m: float = 2.0,
+) -> np.ndarray:
+    """Per GT box (file order): for an unobservable box, the best score among the same-class
+    predictions within ``radius_m`` of its actor's last observable box; NaN where the actor was
+    not observable before, or was missed there. NaN for observable boxes."""
+    raw = _read_json(gt, "gt")
+    g = load_gt(raw)
+    p = load_results(results, g)
+    b = g.boxes
+    n_s = max(len(g.sample_tokens), 1)
+    timestamp = np.array([float(raw["samples"][t].get("timestamp", 0)) for t in g.sample_tokens])
+    if len(g.sample_tokens) and not np.all(np.isfinite(timestamp)):
+        raise EvalInputError("gt: field 'timestamp': must be a number for every sample")
+
+    # best same-class score near every GT box of the same sample
+    pp, pg, _ = candidate_pairs(
+        p.detection_class * n_s + p.sample,
+        p.translation[:, :2],
+        b.detection_class * n_s + b.sample,
+        b.translation[:, :2],
+        np.full(len(b), radius_m),
+    )
+    best = np.full(len(b), -np.inf)
+    np.maximum.at(best, pg, p.score[pp])
+
+    # forward fill of the last observable box's detection along each actor's keyframes
+    _, actor = np.unique(b.instance_token.astype(str), return_inverse=True)
+    order = np.lexsort((timestamp[b.sample], actor))
+    obs = b.observable[order]
+    last = np.maximum.accumulate(np.where(obs, np.arange(len(order)), -1))
+    same_actor = (last >= 0) & (actor[order][np.maximum(last, 0)] == actor[order])
+    carried = best[order][np.maximum(last, 0)]
+    ok = same_actor & ~obs & np.isfinite(carried)
+    out = np.full(len(b), np.nan)
+    out[order[ok]] = carried[ok]
+    return out
+
+
+def persistence_oracle(
+    gt: Mapping[str, Any] | str | os.PathLike[str],
+    results: Mapping[str, Any] | str | os.PathLike[str],
+    score: Score = "last_sight",
+    radius_m: float = 2.0,
+) -> tuple[dict[str, Any], BoundCounts]:
+    """``results`` plus one box at the true pose of every hidden GT box seen at its last sight (see
+    the module docstring), and the counts. The input mappings are not modified."""
+    if score not in ("last_sight", "one"):
+        raise ValueError(f"score must be 'last_sight' or 'one', not {score!r}")
+    raw_gt = _read_json(gt, "gt")
+    raw_res = _read_json(results, "results")
+    g = load_gt(raw_gt)
+    last = last_sight_scores(raw_gt, raw_res, radius_m)
+    b = g.boxes
+    hidden = ~b.observable
+    seen = np.flatnonzero(np.isfinite(last))
+    out = dict(raw_res)
+    out["results"] = {tok: list(boxes) for tok, boxes in raw_res["results"].items()}
+    for i in seen:
+        tok = g.sample_tokens[b.sample[i]]
+        src = raw_gt["samples"][tok]["boxes"][b.index_in_sample[i]]
+        box = {k: copy.deepcopy(src[k]) for k in ("translation", "size", "rotation", "detection_name")}
+        box.update(
+            sample_token=tok,
+            velocity=list(src.get("velocity", [0.0, 0.0]))[:2],
+            attribute_name=src.get("attribute_name", ""),
+            detection_score=float(last[i]) if score == "last_sight" else 1.0,
+        )
+        out["results"].setdefault(tok, []).append(box)
+    return out, BoundCounts(hidden=int(hidden.sum()), seen=len(seen))
