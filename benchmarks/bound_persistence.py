@@ -4,8 +4,9 @@ For every results file it prints how many unobservable GT boxes there are and ho
 belong to an actor the detector found (same class, within 2 m) at its last observable keyframe.
 It then gives mAP_unobs three ways: as submitted, and with one box added at the true pose of every
 such hidden box (`beyondsight.eval.persistence_bound`). The added box is scored either as at the
-last sight or at 1.0. The second bound is the most any temporal path could reach with this
-detector; a target above it needs a stronger detector first.
+last sight or at 1.0. The second bound is the most a temporal path could reach with this detector
+when it carries what the detector found at an actor's last sight and leaves the false positives
+alone; a target above it needs a stronger detector first.
 
     .venv/bin/python benchmarks/bound_persistence.py --work-dir work \
         --models baseline-standard beyondsight
@@ -18,13 +19,8 @@ import json
 import time
 from pathlib import Path
 
-from beyondsight.eval.detection import evaluate_detection
 from beyondsight.eval.export_gt import export_gt
-from beyondsight.eval.persistence_bound import persistence_oracle
-
-
-def _unobs(gt: dict, results: dict, tolerance: str | None) -> dict:
-    return evaluate_detection(gt, results, tolerance=tolerance, subsets=("unobs",))["unobs"]
+from beyondsight.eval.persistence_bound import persistence_bounds
 
 
 def main() -> None:
@@ -48,14 +44,11 @@ def main() -> None:
     for name in args.models:
         with open(w / name / "results.json", encoding="utf-8") as f:
             res = json.load(f)
-        as_is = _unobs(gt, res, tol)
-        last_res, counts = persistence_oracle(gt, res, "last_sight")
-        last = _unobs(gt, last_res, tol)
-        one = _unobs(gt, persistence_oracle(gt, res, "one")[0], tol)
-        ap_one = one["mean_dist_aps"]
-        print(f"| {name} | {counts.hidden} | {counts.seen} ({counts.seen / max(counts.hidden, 1):.0%}) | "
-              f"{as_is['mAP']:.4f} | {last['mAP']:.4f} | {one['mAP']:.4f} | "
-              f"{ap_one['car']:.3f} / {ap_one['pedestrian']:.3f} |", flush=True)  # fmt: skip
+        b = persistence_bounds(gt, res, tol)
+        aps = b["bound_one_class_aps"]
+        print(f"| {name} | {b['hidden']} | {b['seen']} ({b['seen'] / max(b['hidden'], 1):.0%}) | "
+              f"{b['mAP_unobs']:.4f} | {b['bound_last_sight']:.4f} | {b['bound_one']:.4f} | "
+              f"{aps['car']:.3f} / {aps['pedestrian']:.3f} |", flush=True)  # fmt: skip
     print(f"({time.perf_counter() - t0:.0f} s)")
 
 

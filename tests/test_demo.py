@@ -25,12 +25,15 @@ def test_demo_quick_end_to_end(tmp_path: Path) -> None:
     assert report == work / "report.html"
     page = report.read_text()
     for title in ("Open-loop planning", "Observability-conditioned (unobs)", "Label quality", "Adaptive matching",
-                  "Object permanence by occlusion duration", "Ablation"):  # fmt: skip
+                  "Object permanence by occlusion duration", "Ablation", "Upper bound on mAP_unobs"):  # fmt: skip
         assert title in page
     assert "+ Temporal prior (permanence annotations)" in page
     for name in ("baseline-standard", "baseline-permanence", "beyondsight", "ablation-prior"):
         m = json.loads((work / name / "metrics.json").read_text())
         assert {"nuscenes", "obs", "unobs", "all"} <= set(m["detection"])
+        b = json.loads((work / name / "persistence_bound.json").read_text())
+        assert b["mAP_unobs"] == m["detection"]["unobs"]["mAP"]
+        assert 0 <= b["seen"] <= b["hidden"] and 0.0 <= b["bound_last_sight"] <= 1.0
         assert "trained in this run" in page
     assert (work / "tolerance.json").exists() and (work / "figures" / "occlusion_stats.png").exists()
     # a re-run resumes: nothing is simulated or trained again

@@ -71,8 +71,10 @@ def demo(
     work_dir: str | os.PathLike[str], cfg: DemoConfig | None = None, retrain: bool = False, log=print
 ) -> Path:
     """Run the whole chain into ``work_dir``; returns the report path."""
+    from .core.io import write_text_atomic
     from .eval.evaluate import evaluate
     from .eval.export_gt import export_gt
+    from .eval.persistence_bound import persistence_bounds
     from .permanence.extend import extend, format_stats
     from .permanence.tolerance import fit_tolerance_pairs, format_coefficients, write_tolerance
     from .permanence.validate import format_quality, tolerance_pairs, validate
@@ -149,6 +151,7 @@ def demo(
 
         timed(f"train {len(jobs)} models", run_jobs)
     metrics: dict[str, dict] = {}
+    bounds: dict[str, dict] = {}
     for name, _ablation, _version in runs:
         out_dir = work / name
         res_path = out_dir / "results.json"
@@ -160,8 +163,11 @@ def demo(
             write_results(res, res_path)
         results = json.loads(res_path.read_text())
         m = timed(f"evaluate {name}", lambda results=results: evaluate(gt, results, tolerance=tol))
-        (out_dir / "metrics.json").write_text(json.dumps(m, indent=1))
+        write_text_atomic(out_dir / "metrics.json", json.dumps(m, indent=1))
         metrics[name] = m
+        b = timed(f"persistence bound {name}", lambda results=results: persistence_bounds(gt, results, tol))
+        write_text_atomic(out_dir / "persistence_bound.json", json.dumps(b, indent=1))
+        bounds[name] = b
 
     occlusion_stats(data, "v1.0-sim-permanence", figs / "occlusion_stats.png")
     val_scene = json.loads((data / "v1.0-sim" / "splits.json").read_text())["val"][0]
@@ -173,7 +179,7 @@ def demo(
         frames=f"0:{cfg.n_keyframes}:{max(cfg.n_keyframes // 4, 1)}",
     )
     timings["total"] = time.perf_counter() - t_all
-    report = write_report(work, perm_stats, quality, tol, metrics, sources, timings, gt)
+    report = write_report(work, perm_stats, quality, tol, metrics, sources, timings, gt, bounds)
     log(f"[demo] report: {report} ({timings['total'] / 60:.1f} min)")
     return report
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from beyondsight.eval.detection import evaluate_detection
-from beyondsight.eval.persistence_bound import last_sight_scores, persistence_oracle
+from beyondsight.eval.persistence_bound import last_sight_scores, persistence_bounds, persistence_oracle
 
 ZERO_TOL = {g: (0.0, 0.0, 0.0) for g in ("vehicle", "cyclist", "pedestrian", "static")}
 
@@ -109,11 +109,13 @@ def test_the_oracle_adds_one_true_box_per_carried_hidden_box(score: str, value: 
     assert (counts_car["num_gt"], counts_car["num_tp"], counts_car["num_fp"]) == (4, 2, 2)
 
 
-def test_the_one_bound_is_never_below_the_last_sight_bound() -> None:
+def test_bounds_rank_as_submitted_then_last_sight_then_score_one() -> None:
     gt, res = case()
-    last = evaluate_detection(gt, persistence_oracle(gt, res)[0], ZERO_TOL, subsets=("unobs",))["unobs"]
-    one = evaluate_detection(gt, persistence_oracle(gt, res, "one")[0], ZERO_TOL, subsets=("unobs",))["unobs"]
-    assert one["mean_dist_aps"]["car"] > last["mean_dist_aps"]["car"]
+    b = persistence_bounds(gt, res, ZERO_TOL)
+    assert (b["hidden"], b["seen"]) == (5, 2)
+    assert b["mAP_unobs"] == 0.0  # no prediction near a hidden car
+    assert 0.0 < b["bound_last_sight"] < b["bound_one"]
+    assert b["bound_one"] == pytest.approx(b["bound_one_class_aps"]["car"] / 10)
 
 
 def test_bad_score_mode_is_refused() -> None:

@@ -27,7 +27,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from .inputs import EvalInputError, _read_json, load_gt, load_results
+from .inputs import EvalInputError, _read_json, devkit_filter, load_gt, load_results
 from .matching import candidate_pairs
 
 Score = Literal["last_sight", "one"]
@@ -35,8 +35,8 @@ Score = Literal["last_sight", "one"]
 
 @dataclass(frozen=True)
 class BoundCounts:
-    """``hidden``: unobservable GT boxes; ``seen``: those whose actor was detected at its last
-    observable keyframe (the boxes the bound adds)."""
+    """``hidden``: unobservable GT boxes the evaluation counts (class range, bike racks); ``seen``:
+    those whose actor was detected at its last observable keyframe (the boxes the bound adds)."""
 
     hidden: int
     seen: int
@@ -98,8 +98,9 @@ def persistence_oracle(
     g = load_gt(raw_gt)
     last = last_sight_scores(raw_gt, raw_res, radius_m)
     b = g.boxes
-    hidden = ~b.observable
-    seen = np.flatnonzero(np.isfinite(last))
+    counted = devkit_filter(b, g.bike_racks)
+    hidden = ~b.observable & counted
+    seen = np.flatnonzero(np.isfinite(last) & counted)
     out = dict(raw_res)
     out["results"] = {tok: list(boxes) for tok, boxes in raw_res["results"].items()}
     for i in seen:
@@ -114,3 +115,31 @@ def persistence_oracle(
         )
         out["results"].setdefault(tok, []).append(box)
     return out, BoundCounts(hidden=int(hidden.sum()), seen=len(seen))
+
+
+def persistence_bounds(
+    gt: Mapping[str, Any] | str | os.PathLike[str],
+    results: Mapping[str, Any] | str | os.PathLike[str],
+    tolerance: Mapping[str, Any] | str | os.PathLike[str] | None = None,
+    radius_m: float = 2.0,
+) -> dict[str, Any]:
+    """mAP_unobs as submitted and under both bounds, with the per-class APs of the score-1 bound:
+    ``{"hidden", "seen", "mAP_unobs", "bound_last_sight", "bound_one", "bound_one_class_aps"}``."""
+    from .detection import evaluate_detection
+
+    raw_gt = _read_json(gt, "gt")
+    raw_res = _read_json(results, "results")
+
+    def unobs(res: Mapping[str, Any]) -> dict[str, Any]:
+        return evaluate_detection(raw_gt, res, tolerance=tolerance, subsets=("unobs",))["unobs"]
+
+    last_res, counts = persistence_oracle(raw_gt, raw_res, "last_sight", radius_m)
+    one = unobs(persistence_oracle(raw_gt, raw_res, "one", radius_m)[0])
+    return {
+        "hidden": counts.hidden,
+        "seen": counts.seen,
+        "mAP_unobs": unobs(raw_res)["mAP"],
+        "bound_last_sight": unobs(last_res)["mAP"],
+        "bound_one": one["mAP"],
+        "bound_one_class_aps": one["mean_dist_aps"],
+    }

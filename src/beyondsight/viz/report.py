@@ -2,7 +2,8 @@
 
 Tables (paper): planning (L2 / collision, with the extra column against all GT); perception,
 tracking and prediction; observability-conditioned detection and prediction; ablation; object
-permanence by occlusion duration; label quality (holdout, and against the simulator's truth);
+permanence by occlusion duration; the persistence upper bound of each model's detector (ours, not
+the paper's); label quality (holdout, and against the simulator's truth);
 adaptive matching coefficients; the annotation statistics. Figures: BEV frames where the baseline
 drops an occluded actor and BeyondSight keeps it, occlusion statistics, error growth.
 """
@@ -106,6 +107,25 @@ def _ablation(metrics: dict[str, dict]) -> str:
         ["Configuration", "mAP_obs", "mAP_unobs", "mAP_all", "L2 avg", "CR avg %"],
         rows,
     )
+
+
+def _bound(bounds: dict[str, dict]) -> str:
+    rows = []
+    for name, b in bounds.items():
+        aps = b.get("bound_one_class_aps", {})
+        seen = f"{b['seen']} ({100 * b['seen'] / max(b['hidden'], 1):.0f} %)"
+        rows.append([NAMES.get(name, name), str(b["hidden"]), seen, _f(b["mAP_unobs"], 4), _f(b["bound_last_sight"], 4),
+                     _f(b["bound_one"], 4), f"{_f(aps.get('car'))} / {_f(aps.get('pedestrian'))}"])  # fmt: skip
+    return _table(
+        "Upper bound on mAP_unobs from a perfect temporal path on each model's detections",
+        ["Method", "hidden GT", "seen at last sight", "mAP_unobs", "bound (last-sight score)", "bound (score 1)",
+         "car / ped. AP (score 1)"],
+        rows,
+        "Every hidden GT box whose actor the model detected (same class, within 2 m) at its last observable keyframe gets "
+        "one more prediction at its true pose, scored as at that last sight, or 1.0; all other predictions stay. "
+        "A temporal path that carries what this detector found at an actor's last sight, without removing its false "
+        "positives, cannot exceed the score-1 bound (beyondsight.eval.persistence_bound).",
+    )  # fmt: skip
 
 
 def _occlusion(metrics: dict[str, dict]) -> str:
@@ -258,7 +278,7 @@ def qualitative(work: Path, gt: dict, out: Path) -> tuple[Path, bool] | None:
 
 
 def write_report(work: Path, stats: dict, quality: dict, tol: dict, metrics: dict[str, dict], sources: dict[str, str],
-                 timings: dict[str, float], gt: dict) -> Path:  # fmt: skip
+                 timings: dict[str, float], gt: dict, bounds: dict[str, dict] | None = None) -> Path:  # fmt: skip
     """Write ``WORK/report.html`` (atomically); figures are PNGs beside it."""
     figs = work / "figures"
     qual = qualitative(work, gt, figs / "qualitative.png")
@@ -281,7 +301,7 @@ def write_report(work: Path, stats: dict, quality: dict, tol: dict, metrics: dic
     body = (
         "<h1>BeyondSight demo report</h1>"
         f"<p>Models: <ul>{src}</ul></p><p class='note'>Timings: {html.escape(tim)}</p>"
-        + _planning(metrics) + _perception(metrics) + _observability(metrics) + _ablation(metrics) + _occlusion(metrics)
+        + _planning(metrics) + _perception(metrics) + _observability(metrics) + _ablation(metrics) + (_bound(bounds) if bounds else "") + _occlusion(metrics)
         + _quality(quality) + _coefficients(tol) + _stats(stats) + "".join(img)
     )  # fmt: skip
     style = ("body{font-family:sans-serif;max-width:1200px;margin:2em auto;color:#222}table{border-collapse:collapse;margin:.5em 0}"
