@@ -54,6 +54,7 @@ from beyondsight.model.motion_planning import (
     push_queue,
     rescore_plans,
 )
+from beyondsight.model.nms import circle_nms_keep
 from beyondsight.model.prior import TemporalPriorDecoder
 from beyondsight.model.sampling import FeatureSet
 
@@ -325,7 +326,11 @@ class BeyondSightModel(nn.Module):
     # ----------------------------------------------------------------- decode
     @torch.no_grad()
     def decode(self, outputs: Outputs) -> list[dict[str, Tensor]]:
-        """Per sample: top ``num_decode`` posterior boxes, score = cls x sigmoid(centerness); see `batch.py`."""
+        """Per sample: top ``num_decode`` posterior boxes, score = cls x sigmoid(centerness); see `batch.py`.
+
+        With ``decode_nms_radius`` the detections are the top ``num_decode`` survivors of circle NMS
+        (`nms.py`); the plan is still rescored against the plain top ``num_decode``, as SparseDrive's.
+        """
         cfg = self.cfg
         post = outputs.posterior
         b, n = post.cls.shape[:2]
@@ -334,38 +339,43 @@ class BeyondSightModel(nn.Module):
         if post.quality is not None:
             score = score * post.quality[..., 0].sigmoid()
         k = min(cfg.num_decode, n)
+        radius = None if cfg.decode_nms_radius is None else score.new_tensor(cfg.decode_nms_radius)
         results = []
         for i in range(b):
-            s, idx = score[i].topk(k)
-            boxes = decode_boxes(post.anchor[i, idx])
-            obs = (
-                outputs.observability[i, idx].sigmoid()
-                if outputs.observability is not None
-                else torch.ones_like(s)
-            )
-            res = {
-                "boxes": boxes.cpu(),
-                "scores": s.cpu(),
-                "labels": label[i, idx].cpu(),
-                "track_ids": outputs.track_ids[i, idx].cpu(),
-                "observability": obs.cpu(),
-            }
-            top_traj = None
-            if outputs.motion_reg is not None and outputs.motion_cls is not None:
-                trajs = outputs.motion_reg[i, idx] + boxes[:, None, None, :2]
-                traj_scores = outputs.motion_cls[i, idx].softmax(dim=-1)
-                top_traj = trajs[torch.arange(k, device=trajs.device), traj_scores.argmax(dim=-1)]
-                res["trajs"] = trajs.cpu()
-                res["traj_scores"] = traj_scores.cpu()
+            idx = score[i].topk(k).indices
+            res = self._detections(outputs, i, idx, score[i], label[i])
             if outputs.plan_reg is not None and outputs.plan_cls is not None:
                 cmd = int(outputs.command[i])
                 plans, plan_scores = outputs.plan_reg[i, cmd], outputs.plan_cls[i, cmd]
-                if top_traj is not None:
-                    mask = s >= cfg.collision_score_threshold
-                    plan_scores = rescore_plans(plans, plan_scores, top_traj, boxes, mask)
-                res["plan"] = plans[plan_scores.argmax()].cpu()
-            results.append(res)
+                if "top_traj" in res:
+                    mask = res["scores"] >= cfg.collision_score_threshold
+                    plan_scores = rescore_plans(plans, plan_scores, res["top_traj"], res["boxes"], mask)
+                res["plan"] = plans[plan_scores.argmax()]
+            if radius is not None:
+                survivors = circle_nms_keep(post.anchor[i, :, :2], score[i], label[i], radius)
+                ns, nidx = torch.where(survivors, score[i], torch.full_like(score[i], -1.0)).topk(k)
+                res.update(self._detections(outputs, i, nidx[ns >= 0], score[i], label[i]))
+            res.pop("top_traj", None)
+            results.append({key: v.cpu() for key, v in res.items()})
         return results
+
+    @staticmethod
+    def _detections(outputs: Outputs, i: int, idx: Tensor, score: Tensor, label: Tensor) -> dict[str, Tensor]:
+        """Sample ``i``'s posterior slots ``idx`` as decoded detections (on the model's device)."""
+        boxes = decode_boxes(outputs.posterior.anchor[i, idx])
+        obs = (
+            outputs.observability[i, idx].sigmoid()
+            if outputs.observability is not None
+            else torch.ones_like(score[idx])
+        )
+        res = {"boxes": boxes, "scores": score[idx], "labels": label[idx], "track_ids": outputs.track_ids[i, idx],
+               "observability": obs}  # fmt: skip
+        if outputs.motion_reg is not None and outputs.motion_cls is not None:
+            trajs = outputs.motion_reg[i, idx] + boxes[:, None, None, :2]
+            traj_scores = outputs.motion_cls[i, idx].softmax(dim=-1)
+            res.update(trajs=trajs, traj_scores=traj_scores,
+                       top_traj=trajs[torch.arange(len(idx), device=trajs.device), traj_scores.argmax(dim=-1)])  # fmt: skip
+        return res
 
 
 def _restrict_to_observable(

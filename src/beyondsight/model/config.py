@@ -8,7 +8,9 @@ Presets
 ``sim-small``
     The simulator has no cameras, so the input is a LiDAR BEV raster (128 x 128 cells over
     x, y in [-51.2, 51.2] m, z in [-3, 5] m); embed 128, 4 heads, 300 anchors, 3 decoder layers,
-    200 temporal instances: sized to train on 2 CPU cores.
+    200 temporal instances: sized to train on 2 CPU cores. Decoding applies class-aware circle NMS
+    (2 m vehicles, 0.5 m the rest; `nms.py`), which SparseDrive does not: after a few CPU epochs
+    several queries still sit on one actor.
 ``nuscenes-r50``
     The paper's sizes (supplementary "Additional Implementation Details", SparseDrive-small stage 2):
     6 cameras at 704 x 256, ResNet-50 + FPN (strides 4/8/16/32, 256 channels), embed 256, 8 heads,
@@ -28,6 +30,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from beyondsight.core.classes import DETECTION_NAMES
+from beyondsight.model.nms import PHYSICAL_RADII
 
 #: bumped whenever a code change alters what trained weights mean (a checkpoint made before it would
 #: load but compute something else, or training now makes other weights); committed checkpoints record
@@ -122,6 +125,9 @@ class ModelConfig:
     num_groups: int = 4
     #: detections kept by `decode` (SparseDrive: 300).
     num_decode: int = 100
+    #: class-aware circle NMS radius (m) per class in `DETECTION_NAMES` order before the top
+    #: ``num_decode`` are kept (`nms.py`); None: no NMS, as SparseDrive.
+    decode_nms_radius: tuple[float, ...] | None = None
     #: a slot gets a new track id once its confidence reaches this (SparseDrive: 0.2).
     tracking_threshold: float = 0.2
     # --- BeyondSight decoders (kept lightweight: < 5 % parameters in nuscenes-r50) ---
@@ -166,6 +172,11 @@ class ModelConfig:
             raise ValueError("embed_dims must be divisible by num_heads and num_groups")
         if self.embed_dims % 8:
             raise ValueError("embed_dims must be divisible by 8 (anchor encoder split)")
+        if self.decode_nms_radius is not None and len(self.decode_nms_radius) != self.num_classes:
+            raise ValueError(
+                f"decode_nms_radius needs one radius per class ({self.num_classes}), "
+                f"got {len(self.decode_nms_radius)}"
+            )
 
     @property
     def num_keypoints(self) -> int:
@@ -190,7 +201,8 @@ SWITCHES: tuple[str, ...] = ("temporal_prior", "posterior_fusion", "unobs_superv
 
 
 def _sim_small() -> dict[str, Any]:
-    return {"name": "sim-small"}
+    # circle NMS: a few CPU epochs leave duplicate queries on an actor (model/nms.py)
+    return {"name": "sim-small", "decode_nms_radius": PHYSICAL_RADII}
 
 
 def _nuscenes_r50() -> dict[str, Any]:

@@ -1,0 +1,45 @@
+"""Class-aware circle NMS on decoded detections (CenterPoint's circle NMS, YOLACT's "Fast NMS" order).
+
+SparseDrive decodes without NMS: one-to-one matching teaches every actor a single query. A sparse
+detector trained for a few epochs has not learned that yet. On the committed sim-small checkpoints,
+32 % of the car false positives that score above 0.3 lie within 2 m of a car another prediction
+already matched (`docs/model.md`). Those duplicates are false positives in every subset. The rule
+is physical, not tuned: two vehicle centres are never within 2 m (the devkit's TP threshold), and
+two people, bicycles or cones never within 0.5 m. Written here because torchvision's box NMS is
+IoU-based, and torchvision does not install beside this project's CPU torch.
+
+Fast NMS: a box is dropped when a higher-scoring box of its class lies within that box's radius,
+whether or not the higher one was itself dropped. That is one vectorized pass and no per-box loop.
+It can drop a little more than greedy NMS: on the committed BeyondSight val outputs, mAP_obs was
+0.1174 against 0.1175 for greedy.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from beyondsight.core.classes import DETECTION_NAMES
+
+VEHICLES = ("car", "truck", "bus", "trailer", "construction_vehicle")
+
+#: radius (m) per class in `DETECTION_NAMES` order: 2 m for vehicles, 0.5 m for everything else.
+PHYSICAL_RADII: tuple[float, ...] = tuple(2.0 if n in VEHICLES else 0.5 for n in DETECTION_NAMES)
+
+
+def circle_nms_keep(xy: Tensor, score: Tensor, label: Tensor, radius: Tensor) -> Tensor:
+    """``(N,)`` bool: which of the ``N`` detections survive.
+
+    ``xy (N, 2)`` BEV centres, ``score (N,)``, ``label (N,)`` class indices, ``radius (C,)`` metres
+    per class. Ties in score keep the earlier detection.
+    """
+    n = xy.shape[0]
+    if n == 0:
+        return torch.zeros(0, dtype=torch.bool, device=xy.device)
+    order = torch.sort(score, descending=True, stable=True).indices
+    p, lab = xy[order], label[order]
+    close = torch.cdist(p, p) < radius[lab][:, None]
+    suppressed = torch.triu(close & (lab[:, None] == lab[None, :]), diagonal=1).any(dim=0)
+    keep = torch.empty(n, dtype=torch.bool, device=xy.device)
+    keep[order] = ~suppressed
+    return keep

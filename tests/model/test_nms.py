@@ -1,0 +1,71 @@
+"""Circle NMS: the physical radii, class awareness, the Fast-NMS rule, and decode with and without it."""
+
+from __future__ import annotations
+
+import torch
+from test_model_beyondsight import lidar_batch
+from tiny_parts import TINY
+
+from beyondsight.core.classes import DETECTION_NAMES
+from beyondsight.model import build_model
+from beyondsight.model.nms import PHYSICAL_RADII, circle_nms_keep
+
+CAR, PED = DETECTION_NAMES.index("car"), DETECTION_NAMES.index("pedestrian")
+RADII = torch.tensor(PHYSICAL_RADII)
+
+
+def keep(xy: list[list[float]], score: list[float], label: list[int]) -> list[bool]:
+    return circle_nms_keep(torch.tensor(xy), torch.tensor(score), torch.tensor(label), RADII).tolist()
+
+
+def test_a_second_car_within_2_m_is_a_duplicate_a_pedestrian_is_not() -> None:
+    assert keep([[0, 0], [1.5, 0], [0, 0], [4, 0]], [0.5, 0.9, 0.8, 0.4], [CAR, CAR, PED, CAR]) == [
+        False,
+        True,
+        True,
+        True,
+    ]
+
+
+def test_pedestrians_use_half_a_metre_and_ties_keep_the_earlier() -> None:
+    assert keep([[0, 0], [0.4, 0], [0, 0.6]], [0.7, 0.7, 0.7], [PED, PED, PED]) == [True, False, True]
+
+
+def test_fast_nms_rule_on_random_scenes() -> None:
+    g = torch.Generator().manual_seed(0)
+    for _ in range(20):
+        n = 60
+        xy = torch.rand(n, 2, generator=g) * 20
+        score = torch.rand(n, generator=g)
+        label = torch.randint(0, len(DETECTION_NAMES), (n,), generator=g)
+        k = circle_nms_keep(xy, score, label, RADII)
+        d = torch.cdist(xy, xy)
+        for j in range(n):
+            higher = (score > score[j]) & (label == label[j]) & (d[:, j] < RADII[label])
+            assert bool(k[j]) == (not bool(higher.any()))  # kept exactly when no higher box is near
+
+
+def test_decode_keeps_no_same_class_pair_within_the_radius() -> None:
+    torch.manual_seed(0)
+    cfg = dict(TINY, num_decode=24)  # every query, so that duplicates exist
+    model = build_model("sim-small", **cfg)
+    out, _ = model(lidar_batch(1, scene_start=True), None)
+    # move two queries onto one spot with the same class so that NMS has something to drop
+    out.posterior.anchor[0, 1, :2] = out.posterior.anchor[0, 0, :2] + 0.3
+    out.posterior.cls[0, :2] = out.posterior.cls[0, 0]
+    with_nms = model.decode(out)[0]
+    plain = build_model("sim-small", **cfg, decode_nms_radius=None)
+    plain.load_state_dict(model.state_dict())
+    without = plain.decode(out)[0]
+    assert len(without["scores"]) == 24 and len(with_nms["scores"]) < 24
+    xy, lab = with_nms["boxes"][:, :2], with_nms["labels"]
+    close = (
+        (torch.cdist(xy, xy) < RADII[lab][:, None])
+        & (lab[:, None] == lab[None])
+        & ~torch.eye(len(lab)).bool()
+    )
+    assert not bool(close.any())
+    assert torch.all(with_nms["scores"][:-1] >= with_nms["scores"][1:])
+    torch.testing.assert_close(with_nms["plan"], without["plan"])  # planning sees the plain top k
+    survivors = set(with_nms["track_ids"].tolist())
+    assert survivors <= set(without["track_ids"].tolist())
