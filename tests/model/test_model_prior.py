@@ -14,7 +14,7 @@ from beyondsight.model.anchors import AnchorEncoder, encode_boxes
 from beyondsight.model.batch import DetOutput
 from beyondsight.model.config import preset
 from beyondsight.model.fusion import PosteriorFusionDecoder, same_actor_radius, select_proposals
-from beyondsight.model.instance_bank import TemporalState
+from beyondsight.model.instance_bank import TemporalState, update_evidence
 from beyondsight.model.prior import TemporalPriorDecoder, position_at
 
 
@@ -169,3 +169,53 @@ def test_untrained_prior_and_fusion_keep_the_cached_confidence() -> None:
     torch.testing.assert_close(post.cls, expected)
     empty = TemporalState.empty(1, 12, 32, 2, torch.device("cpu"))  # no cached logits yet
     assert bool((prior(empty, torch.eye(4)[None], dt, enc).cls.sigmoid() < 0.011).all())
+
+
+def test_evidence_follows_each_slot_peak_age_and_support_count() -> None:
+    s = TemporalState.empty(2, 2, 8, 2, torch.device("cpu"))
+    s.valid[:] = torch.tensor([True, False])
+    s.evidence = torch.tensor([[[0.9, 1.0, 5.0], [0.3, 0.0, 1.0]], [[0.9, 1.0, 5.0], [0.3, 0.0, 1.0]]])
+    logit = lambda p: math.log(p / (1 - p))  # noqa: E731
+    cls = torch.full((2, 3, 10), -9.0)
+    cls[:, 0, 0] = logit(0.1)  # propagated, unsupported now
+    cls[:, 1, 0] = logit(0.6)  # propagated, supported now
+    cls[:, 2, 0] = logit(0.1)  # fresh, unsupported
+    ev = update_evidence(s, cls, torch.tensor([0.5, 0.5]), threshold=0.2)
+    torch.testing.assert_close(ev[0], torch.tensor([[0.9, 1.5, 5.0], [0.6, 0.0, 2.0], [0.1, 0.5, 0.0]]))
+    # a sample without history starts from zero
+    torch.testing.assert_close(ev[1], torch.tensor([[0.1, 0.5, 0.0], [0.6, 0.0, 1.0], [0.1, 0.5, 0.0]]))
+
+
+def test_untrained_evidence_input_leaves_the_prior_unchanged_and_training_uses_it() -> None:
+    torch.manual_seed(0)
+    cfg = preset("sim-small", **TINY, prior_evidence=True)
+    prior, enc = TemporalPriorDecoder(cfg), AnchorEncoder(32)
+    s = TemporalState.empty(1, 12, 32, 2, torch.device("cpu"))
+    s.feature, s.cls = torch.randn(1, 12, 32), torch.randn(1, 12, 10)
+    s.valid[:] = True
+    dt = torch.tensor([0.5])
+    without = prior(s, torch.eye(4)[None], dt, enc)
+    s.evidence = torch.rand(1, 12, 3) * torch.tensor([1.0, 8.0, 12.0])
+    with_ev = prior(s, torch.eye(4)[None], dt, enc)
+    torch.testing.assert_close(with_ev.cls, without.cls)
+    torch.testing.assert_close(with_ev.anchor, without.anchor)
+    with_ev.anchor.sum().backward()
+    assert prior.evidence is not None and prior.evidence[-1].weight.grad is not None
+    assert bool(prior.evidence[-1].weight.grad.abs().sum() > 0)
+    with pytest.raises(ValueError, match="prior_evidence"):
+        preset("sim-small", **TINY, prior_evidence=True, temporal_prior=False, posterior_fusion=False,
+               observability_head=False)  # fmt: skip
+
+
+def test_the_model_carries_evidence_in_its_state_only_when_asked() -> None:
+    torch.manual_seed(0)
+    on = build_model("sim-small", **TINY, prior_evidence=True)
+    off = build_model("sim-small", **TINY)
+    state_on = state_off = None
+    for t in range(3):
+        batch = _batch(1, t, t == 0)
+        _, state_on = on(batch, state_on, stage=1)
+        _, state_off = off(batch, state_off, stage=1)
+    assert state_off.evidence is None
+    assert state_on.evidence is not None and state_on.evidence.shape == (1, TINY["num_temp_instances"], 3)
+    assert bool((state_on.evidence[..., 1] >= 0).all()) and bool((state_on.evidence[..., 2] <= 3).all())

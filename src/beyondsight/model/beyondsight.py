@@ -37,6 +37,7 @@ from beyondsight.model.instance_bank import (
     cache_instances,
     prepare_state,
     propagate_constant_velocity,
+    update_evidence,
 )
 from beyondsight.model.losses import (
     Targets,
@@ -183,6 +184,11 @@ class BeyondSightModel(nn.Module):
 
         conf = posterior.cls.detach().max(dim=-1).values.sigmoid()
         track_ids, next_id = assign_track_ids(conf, state, cfg.tracking_threshold)
+        evidence = (
+            update_evidence(state, obs_layers[-1].cls, dt, cfg.tracking_threshold)
+            if cfg.prior_evidence
+            else None
+        )
 
         ego_feature = self.motion.ego_query(self._ego_map(feats))
         motion: dict[str, Tensor] = {}
@@ -207,6 +213,7 @@ class BeyondSightModel(nn.Module):
             cfg.confidence_decay,
             motion_query=motion.get("top_query"),
             motion_traj=motion.get("top_traj"),
+            evidence=evidence,
         )
         new_state = push_queue(
             new_state, posterior.feature, posterior.anchor, track_ids, ego_feature, motion.get("ego_status")

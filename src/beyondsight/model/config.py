@@ -134,6 +134,10 @@ class ModelConfig:
     prior_layers: int = 1
     prior_ffn_dims: int = 128
     fusion_ffn_dims: int = 128
+    #: the Temporal Prior Decoder also sees each cached instance's observation evidence (peak own-slot
+    #: observation confidence, time since and frames with support; `instance_bank.update_evidence`),
+    #: so that it can tell an actor that was seen and is now hidden from a carried false positive.
+    prior_evidence: bool = False
     #: the fusion keeps a propagated actor's prior only while no other observation query on it
     #: reaches min(prior confidence, this) (`fusion.select_proposals`).
     fusion_observed_threshold: float = 0.2
@@ -162,6 +166,8 @@ class ModelConfig:
             raise ValueError("input 'camera' needs a CameraConfig")
         if self.posterior_fusion and not self.temporal_prior:
             raise ValueError("posterior_fusion fuses the temporal prior: it needs temporal_prior=True")
+        if self.prior_evidence and not self.temporal_prior:
+            raise ValueError("prior_evidence is an input of the temporal prior: needs temporal_prior=True")
         if self.observability_head and not self.posterior_fusion:
             raise ValueError(
                 "the observability head is part of the fusion decoder: needs posterior_fusion=True"

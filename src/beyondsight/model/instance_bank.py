@@ -47,7 +47,8 @@ class TemporalState:
     Motion of the cached instances (None when the motion head did not run): ``motion_query (B, K, D)``
     and ``motion_traj (B, K, T, 2)`` top-mode future positions in that previous ego frame.
     ``cls (B, K, C)``: the cached instances' class logits (None before the first frame), the base of
-    the Temporal Prior Decoder's existence logits.
+    the Temporal Prior Decoder's existence logits. ``evidence (B, K, 3)`` (``prior_evidence`` only):
+    see `update_evidence`.
     Training only (track-consistent assignment, `losses.match`): ``source (B, K)`` the posterior slot
     each cached instance came from, and ``gt_ids (B, K)`` the GT track id it was assigned to in that
     frame (-1: none), set by `with_assignment` after the loss; None at inference.
@@ -72,6 +73,7 @@ class TemporalState:
     motion_query: Tensor | None = None
     motion_traj: Tensor | None = None
     cls: Tensor | None = None
+    evidence: Tensor | None = None
     source: Tensor | None = None
     gt_ids: Tensor | None = None
 
@@ -118,6 +120,7 @@ class TemporalState:
             queue_valid=self.queue_valid & m2,
             ego_status=self.ego_status * m2,
             queue_ids=torch.where(keep[:, None, None], self.queue_ids, torch.full_like(self.queue_ids, -1)),
+            evidence=None if self.evidence is None else self.evidence * m2[..., None],
             gt_ids=None
             if self.gt_ids is None
             else torch.where(m2, self.gt_ids, torch.full_like(self.gt_ids, -1)),
@@ -188,6 +191,7 @@ def cache_instances(
     decay: float,
     motion_query: Tensor | None = None,
     motion_traj: Tensor | None = None,
+    evidence: Tensor | None = None,
 ) -> TemporalState:
     """The state after this frame: the top K of the N posterior slots by (decayed) confidence.
 
@@ -209,9 +213,33 @@ def cache_instances(
         motion_query=None if motion_query is None else _gather(motion_query.detach(), idx),
         motion_traj=None if motion_traj is None else _gather(motion_traj.detach(), idx),
         cls=_gather(cls.detach(), idx),
+        evidence=None if evidence is None else _gather(evidence.detach(), idx),
         source=idx,
         gt_ids=None,
     )
+
+
+def update_evidence(state: TemporalState, obs_cls: Tensor, dt: Tensor, threshold: float) -> Tensor:
+    """``(B, N, 3)`` observation evidence of every posterior slot after this frame.
+
+    Per slot: the peak confidence of its own observation-decoder slot over the instance's life, the
+    seconds since that confidence last reached ``threshold``, and the number of frames it did. The
+    K propagated slots (the first K) continue their cached evidence; fresh slots start from zero.
+    An actor that was seen for several frames and is now hidden has a high peak and a growing
+    age; a false positive that the temporal path carries has a low peak or few supported frames.
+    """
+    conf = obs_cls.detach().sigmoid().max(dim=-1).values
+    b, n = conf.shape
+    prev = conf.new_zeros(b, n, 3)
+    if state.evidence is not None:
+        k = state.evidence.shape[1]
+        prev[:, :k] = torch.where(
+            state.valid[:, None, None], state.evidence, torch.zeros_like(state.evidence)
+        )
+    supported = conf >= threshold
+    peak = torch.maximum(prev[..., 0], conf)
+    age = torch.where(supported, torch.zeros_like(conf), prev[..., 1] + dt[:, None])
+    return torch.stack([peak, age, prev[..., 2] + supported.to(conf.dtype)], dim=-1)
 
 
 def with_assignment(state: TemporalState, posterior_gt_ids: Tensor | None) -> TemporalState:

@@ -83,6 +83,24 @@ def residual_logits(head: RefineModule) -> RefineModule:
     return head
 
 
+#: caps of the evidence inputs: the extension's longest terminal gap (6 s) and ten supported frames.
+EVIDENCE_AGE_CAP_S = 6.0
+EVIDENCE_COUNT_CAP = 10.0
+
+
+def evidence_features(evidence: Tensor | None, like: Tensor) -> Tensor:
+    """``(B, K, 4)`` network inputs from ``evidence (B, K, 3)`` (zeros before the first frame): the
+    peak confidence, the capped age and support count scaled to [0, 1], and whether supported now."""
+    if evidence is None:
+        return like.new_zeros(*like.shape[:2], 4)
+    peak, age, count = evidence.unbind(dim=-1)
+    return torch.stack(
+        [peak, age.clamp(max=EVIDENCE_AGE_CAP_S) / EVIDENCE_AGE_CAP_S, (age == 0).to(peak.dtype),
+         count.clamp(max=EVIDENCE_COUNT_CAP) / EVIDENCE_COUNT_CAP],
+        dim=-1,
+    )  # fmt: skip
+
+
 class TemporalPriorDecoder(nn.Module):
     """D_prior: previous posterior -> K prior hypotheses in the current frame (see module doc)."""
 
@@ -94,6 +112,12 @@ class TemporalPriorDecoder(nn.Module):
             QueryLayer(d, cfg.num_heads, cfg.prior_ffn_dims, cfg.dropout) for _ in range(cfg.prior_layers)
         )
         self.head = residual_logits(RefineModule(d, cfg.num_classes, with_quality=False, loops=(1, 1)))
+        self.evidence: nn.Module | None = None
+        if cfg.prior_evidence:
+            # zero last layer: an untrained evidence input leaves the prior as it was
+            self.evidence = nn.Sequential(nn.Linear(4, d // 2), nn.ReLU(inplace=True), nn.Linear(d // 2, d))
+            nn.init.zeros_(self.evidence[-1].weight)
+            nn.init.zeros_(self.evidence[-1].bias)
 
     def forward(
         self, state: TemporalState, prev_to_cur: Tensor, dt: Tensor, anchor_encoder: nn.Module
@@ -102,6 +126,8 @@ class TemporalPriorDecoder(nn.Module):
         hist = state.feature
         motion = torch.zeros_like(hist) if state.motion_query is None else state.motion_query
         feature = hist + self.fuse(torch.cat([hist, motion], dim=-1))
+        if self.evidence is not None:
+            feature = feature + self.evidence(evidence_features(state.evidence, hist))
         center = None if state.motion_traj is None else position_at(state.anchor, state.motion_traj, dt)
         anchor = propagate_anchors(state.anchor, prev_to_cur, dt, center=center)
         pos = anchor_encoder(anchor)
