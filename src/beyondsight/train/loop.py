@@ -226,7 +226,7 @@ def train(
     random.seed(cfg.seed)
 
     switches = ABLATIONS[cfg.ablation]
-    model = build_model(cfg.preset, **switches, **model_overrides(cfg.model_overrides))
+    model = build_model(cfg.preset, **(switches | model_overrides(cfg.model_overrides)))
     aware = switches["temporal_prior"] or switches["posterior_fusion"]
     ds = SceneDataset(dataroot, version, cfg.split, model.cfg.point_cloud_range, observability_aware=aware)
     if not ds.scenes:
@@ -366,7 +366,7 @@ def load_model(checkpoint: str | os.PathLike[str], device: str = "cpu") -> tuple
     payload = torch.load(path, map_location=device, weights_only=False)
     cfg = payload["config"]
     model = build_model(
-        cfg["preset"], **ABLATIONS[cfg["ablation"]], **model_overrides(cfg.get("model_overrides", {}))
+        cfg["preset"], **(ABLATIONS[cfg["ablation"]] | model_overrides(cfg.get("model_overrides", {})))
     )
     model.load_state_dict(payload["model"])
     model.to(device).eval()
