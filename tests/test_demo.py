@@ -51,10 +51,14 @@ def test_committed_checkpoint_only_for_its_annotations_and_model_revision(tmp_pa
     ckpt = tmp_path / "c" / "model.pt"
     ckpt.parent.mkdir()
     cfg = DemoConfig()
-    meta = checkpoint_meta(cfg, data, "v", {})
+    schedule = {"stage1_epochs": cfg.stage1_epochs, "stage2_epochs": cfg.stage2_epochs, "batch_size": cfg.batch_size,
+                "max_steps": cfg.max_steps, "model_overrides": dict(cfg.model_overrides)}  # fmt: skip
+    meta = checkpoint_meta(cfg, data, "v", schedule)
     (ckpt.parent / "meta.json").write_text(json.dumps(meta))
     assert _matches(ckpt, cfg, data, "v")
     assert not _matches(ckpt, DemoConfig(scenes=8), data, "v")
+    assert not _matches(ckpt, DemoConfig(stage1_epochs=8.0), data, "v")  # another schedule
+    assert not _matches(ckpt, DemoConfig(model_overrides={}), data, "v")
     (ckpt.parent / "meta.json").write_text(json.dumps(meta | {"model_revision": 1}))
     assert not _matches(ckpt, cfg, data, "v")  # trained with older model code
     (ckpt.parent / "meta.json").write_text(json.dumps(meta))

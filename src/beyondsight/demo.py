@@ -228,15 +228,28 @@ def export_demo_checkpoint(name: str, data: str | os.PathLike[str], trained: str
 
 def _matches(checkpoint: Path, cfg: DemoConfig, data: Path, version: str) -> bool:
     """A committed checkpoint is used only for the data it was trained on (seed, scene count and the
-    very annotations) and for the model code it was trained with (`MODEL_REVISION`)."""
+    very annotations), for the model code it was trained with (`MODEL_REVISION`) and for the
+    demo's training schedule and model overrides."""
     from .model.config import MODEL_REVISION
 
     meta = checkpoint.with_name("meta.json")
     if not meta.exists():
         return False
     m = json.loads(meta.read_text())
+    tc = m.get("train_config", {})
+    schedule = (
+        cfg.stage1_epochs,
+        cfg.stage2_epochs,
+        cfg.batch_size,
+        cfg.max_steps,
+        dict(cfg.model_overrides),
+    )
+    trained = tuple(
+        tc.get(k) for k in ("stage1_epochs", "stage2_epochs", "batch_size", "max_steps", "model_overrides")
+    )
     return (
-        m.get("scenes") == cfg.scenes
+        trained == schedule
+        and m.get("scenes") == cfg.scenes
         and m.get("seed") == cfg.seed
         and m.get("n_keyframes") == cfg.n_keyframes
         and m.get("model_revision") == MODEL_REVISION
