@@ -33,6 +33,7 @@ from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from ..core.classes import TOLERANCE_GROUP
 from ..core.constants import US_PER_S
@@ -498,26 +499,32 @@ def extend(
     works = scene_works(nusc, tracks, dataroot)
     splits = load_splits(dataroot, version)
     train = set(splits.get("train", splits.get("mini_train", [])))
-    prior, how = (
-        prior_for(dataroot, version, works, train) if train else (None, "no training split: kinematics only")
-    )
-    say(f"forecasting prior: {how}")
+    # one BLAS thread: a multithreaded matrix product sums in another order (last-digit differences,
+    # seen as 1e-13 m), and the labels must be the same bytes on every machine, since the demo's
+    # committed checkpoints are keyed by their SHA-1; the forked workers inherit the limit
+    with threadpool_limits(limits=1):
+        prior, how = (
+            prior_for(dataroot, version, works, train)
+            if train
+            else (None, "no training split: kinematics only")
+        )
+        say(f"forecasting prior: {how}")
 
-    n_workers = max(1, min(workers or os.cpu_count() or 1, len(works)))
-    results: list[dict] = []
-    bar = tqdm(total=len(works), desc="extend", unit="scene", disable=not progress)
-    if n_workers == 1:
-        for w in works:
-            results.append(fill_scene(w, prior))
-            bar.update()
-    else:
-        with ProcessPoolExecutor(n_workers, mp_context=get_context("fork")) as pool:
-            for r in pool.map(
-                _run_scene, [(w, prior) for w in works], chunksize=max(1, len(works) // (8 * n_workers))
-            ):
-                results.append(r)
+        n_workers = max(1, min(workers or os.cpu_count() or 1, len(works)))
+        results: list[dict] = []
+        bar = tqdm(total=len(works), desc="extend", unit="scene", disable=not progress)
+        if n_workers == 1:
+            for w in works:
+                results.append(fill_scene(w, prior))
                 bar.update()
-    bar.close()
+        else:
+            with ProcessPoolExecutor(n_workers, mp_context=get_context("fork")) as pool:
+                for r in pool.map(
+                    _run_scene, [(w, prior) for w in works], chunksize=max(1, len(works) // (8 * n_workers))
+                ):
+                    results.append(r)
+                    bar.update()
+        bar.close()
 
     anns = tables["sample_annotation"]
     by_token = {r["token"]: r for r in anns}
