@@ -13,31 +13,18 @@ from beyondsight.eval.persistence_bound import last_sight_scores, persistence_bo
 ZERO_TOL = {g: (0.0, 0.0, 0.0) for g in ("vehicle", "cyclist", "pedestrian", "static")}
 
 
+def _pose(x: float, cls: str) -> dict[str, Any]:
+    return {"translation": [x, 0.0, 1.0], "size": [1.8, 4.0, 1.5], "rotation": [1.0, 0.0, 0.0, 0.0],
+            "velocity": [0.0, 0.0], "detection_name": cls, "attribute_name": ""}  # fmt: skip
+
+
 def box(inst: str, x: float, hidden: bool = False, cls: str = "car") -> dict[str, Any]:
-    return {
-        "instance_token": inst,
-        "translation": [x, 0.0, 1.0],
-        "size": [1.8, 4.0, 1.5],
-        "rotation": [1.0, 0.0, 0.0, 0.0],
-        "velocity": [0.0, 0.0],
-        "detection_name": cls,
-        "attribute_name": "",
-        "num_pts": 0 if hidden else 5,
-        "observable": not hidden,
-        "unobs_duration": 0.5 if hidden else 0.0,
-    }
+    return _pose(x, cls) | {"instance_token": inst, "num_pts": 0 if hidden else 5, "observable": not hidden,
+                            "unobs_duration": 0.5 if hidden else 0.0}  # fmt: skip
 
 
 def pred(x: float, score: float, cls: str = "car") -> dict[str, Any]:
-    return {
-        "translation": [x, 0.0, 1.0],
-        "size": [1.8, 4.0, 1.5],
-        "rotation": [1.0, 0.0, 0.0, 0.0],
-        "velocity": [0.0, 0.0],
-        "detection_name": cls,
-        "attribute_name": "",
-        "detection_score": score,
-    }
+    return _pose(x, cls) | {"detection_score": score}
 
 
 def split(frames: list[tuple[list[dict[str, Any]], list[dict[str, Any]]]]) -> tuple[dict, dict]:
