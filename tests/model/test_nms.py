@@ -8,7 +8,7 @@ from tiny_parts import TINY
 
 from beyondsight.core.classes import DETECTION_NAMES
 from beyondsight.model import build_model
-from beyondsight.model.nms import PHYSICAL_RADII, circle_nms_keep
+from beyondsight.model.nms import PHYSICAL_RADII, circle_nms_keep, inherit_track_ids
 
 CAR, PED = DETECTION_NAMES.index("car"), DETECTION_NAMES.index("pedestrian")
 RADII = torch.tensor(PHYSICAL_RADII)
@@ -68,4 +68,31 @@ def test_decode_keeps_no_same_class_pair_within_the_radius() -> None:
     assert torch.all(with_nms["scores"][:-1] >= with_nms["scores"][1:])
     torch.testing.assert_close(with_nms["plan"], without["plan"])  # planning sees the plain top k
     survivors = set(with_nms["track_ids"].tolist())
-    assert survivors <= set(without["track_ids"].tolist())
+    assert survivors <= set(out.track_ids[0].tolist())  # ids of this frame's slots (inherited or own)
+
+
+def test_a_survivor_inherits_the_oldest_id_of_the_duplicates_it_drops() -> None:
+    xy = torch.tensor([[0.0, 0.0], [1.0, 0.0], [10.0, 0.0], [10.5, 0.0], [20.0, 0.0]])
+    score = torch.tensor([0.9, 0.5, 0.8, 0.7, 0.6])
+    label = torch.full((5,), CAR)
+    ids = torch.tensor([7, 3, -1, 5, 9])
+    keep = circle_nms_keep(xy, score, label, RADII)
+    new = inherit_track_ids(xy, score, label, RADII, ids)
+    assert keep.tolist() == [True, False, True, False, True]
+    assert new[keep].tolist() == [3, 5, 9]  # the fresh box takes the tracked slot's id; -1 takes one too
+
+
+def test_inherited_ids_stay_unique_among_survivors() -> None:
+    g = torch.Generator().manual_seed(1)
+    for _ in range(20):
+        n = 80
+        xy = torch.rand(n, 2, generator=g) * 15
+        score = torch.rand(n, generator=g)
+        label = torch.randint(0, 2, (n,), generator=g) * PED  # cars and pedestrians
+        ids = torch.randperm(n, generator=g)
+        ids[torch.rand(n, generator=g) < 0.3] = -1
+        keep = circle_nms_keep(xy, score, label, RADII)
+        new = inherit_track_ids(xy, score, label, RADII, ids)[keep]
+        valid = new[new >= 0]
+        assert len(valid.unique()) == len(valid)
+        assert bool(((new <= ids[keep]) | (ids[keep] < 0)).all())  # an id only gets older

@@ -55,7 +55,7 @@ from beyondsight.model.motion_planning import (
     push_queue,
     rescore_plans,
 )
-from beyondsight.model.nms import circle_nms_keep
+from beyondsight.model.nms import circle_nms_keep, inherit_track_ids
 from beyondsight.model.prior import TemporalPriorDecoder
 from beyondsight.model.sampling import FeatureSet
 
@@ -359,9 +359,14 @@ class BeyondSightModel(nn.Module):
                     plan_scores = rescore_plans(plans, plan_scores, res["top_traj"], res["boxes"], mask)
                 res["plan"] = plans[plan_scores.argmax()]
             if radius is not None:
-                survivors = circle_nms_keep(post.anchor[i, :, :2], score[i], label[i], radius)
+                xy = post.anchor[i, :, :2]
+                survivors = circle_nms_keep(xy, score[i], label[i], radius)
                 ns, nidx = torch.where(survivors, score[i], torch.full_like(score[i], -1.0)).topk(k)
-                res.update(self._detections(outputs, i, nidx[ns >= 0], score[i], label[i]))
+                kept = nidx[ns >= 0]
+                res.update(self._detections(outputs, i, kept, score[i], label[i]))
+                res["track_ids"] = inherit_track_ids(xy, score[i], label[i], radius, outputs.track_ids[i])[
+                    kept
+                ]
             res.pop("top_traj", None)
             results.append({key: v.cpu() for key, v in res.items()})
         return results

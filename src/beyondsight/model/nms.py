@@ -27,6 +27,14 @@ VEHICLES = ("car", "truck", "bus", "trailer", "construction_vehicle")
 PHYSICAL_RADII: tuple[float, ...] = tuple(2.0 if n in VEHICLES else 0.5 for n in DETECTION_NAMES)
 
 
+def _suppression(xy: Tensor, score: Tensor, label: Tensor, radius: Tensor) -> tuple[Tensor, Tensor]:
+    """Score order ``(N,)`` and ``(N, N)`` bool in that order: row i suppresses column j."""
+    order = torch.sort(score, descending=True, stable=True).indices
+    p, lab = xy[order], label[order]
+    close = torch.cdist(p, p) < radius[lab][:, None]
+    return order, torch.triu(close & (lab[:, None] == lab[None, :]), diagonal=1)
+
+
 def circle_nms_keep(xy: Tensor, score: Tensor, label: Tensor, radius: Tensor) -> Tensor:
     """``(N,)`` bool: which of the ``N`` detections survive.
 
@@ -36,10 +44,34 @@ def circle_nms_keep(xy: Tensor, score: Tensor, label: Tensor, radius: Tensor) ->
     n = xy.shape[0]
     if n == 0:
         return torch.zeros(0, dtype=torch.bool, device=xy.device)
-    order = torch.sort(score, descending=True, stable=True).indices
-    p, lab = xy[order], label[order]
-    close = torch.cdist(p, p) < radius[lab][:, None]
-    suppressed = torch.triu(close & (lab[:, None] == lab[None, :]), diagonal=1).any(dim=0)
+    order, sup = _suppression(xy, score, label, radius)
     keep = torch.empty(n, dtype=torch.bool, device=xy.device)
-    keep[order] = ~suppressed
+    keep[order] = ~sup.any(dim=0)
     return keep
+
+
+def inherit_track_ids(xy: Tensor, score: Tensor, label: Tensor, radius: Tensor, track_ids: Tensor) -> Tensor:
+    """``(N,)`` track ids after NMS: a surviving box takes the oldest (smallest) id among itself and
+    the boxes it is the first surviving suppressor of; -1 stays "no id".
+
+    A fresh query that re-detects a tracked actor outscores the propagated slot holding the actor's
+    id, and NMS drops that slot. Without this the actor's output id changes every frame. Each
+    dropped box gives its id to one survivor, so ids stay unique.
+    """
+    n = xy.shape[0]
+    if n == 0:
+        return track_ids.clone()
+    order, sup = _suppression(xy, score, label, radius)
+    alive = ~sup.any(dim=0)
+    by_alive = sup & alive[:, None]
+    donor = by_alive.any(dim=0) & ~alive
+    first = by_alive.to(torch.int8).argmax(dim=0)
+    ids = track_ids[order]
+    none = torch.iinfo(ids.dtype).max
+    own = torch.where(ids >= 0, ids, torch.full_like(ids, none))
+    gift = torch.where(donor & (ids >= 0), ids, torch.full_like(ids, none))
+    best = own.scatter_reduce(0, first[donor], gift[donor], reduce="amin")
+    new = torch.where(best == none, torch.full_like(ids, -1), best)
+    out = torch.empty_like(track_ids)
+    out[order] = torch.where(alive, new, ids)
+    return out
