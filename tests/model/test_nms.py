@@ -2,20 +2,33 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import torch
 from test_model_beyondsight import lidar_batch
 from tiny_parts import TINY
 
 from beyondsight.core.classes import DETECTION_NAMES
 from beyondsight.model import build_model
-from beyondsight.model.nms import PHYSICAL_RADII, circle_nms_keep, inherit_track_ids
+from beyondsight.model.nms import PHYSICAL_RADII, circle_nms
 
 CAR, PED = DETECTION_NAMES.index("car"), DETECTION_NAMES.index("pedestrian")
 RADII = torch.tensor(PHYSICAL_RADII)
 
 
 def keep(xy: list[list[float]], score: list[float], label: list[int]) -> list[bool]:
-    return circle_nms_keep(torch.tensor(xy), torch.tensor(score), torch.tensor(label), RADII).tolist()
+    return circle_nms(torch.tensor(xy), torch.tensor(score), torch.tensor(label), RADII)[0].tolist()
+
+
+def random_scenes(
+    seed: int, n: int, side: float, labels: int, step: int = 1
+) -> Iterator[tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Generator]]:
+    """20 random (xy, score, label) scenes of ``n`` boxes on a ``side`` m square."""
+    g = torch.Generator().manual_seed(seed)
+    for _ in range(20):
+        xy = torch.rand(n, 2, generator=g) * side
+        score = torch.rand(n, generator=g)
+        yield xy, score, torch.randint(0, labels, (n,), generator=g) * step, g
 
 
 def test_a_second_car_within_2_m_is_a_duplicate_a_pedestrian_is_not() -> None:
@@ -32,15 +45,10 @@ def test_pedestrians_use_half_a_metre_and_ties_keep_the_earlier() -> None:
 
 
 def test_fast_nms_rule_on_random_scenes() -> None:
-    g = torch.Generator().manual_seed(0)
-    for _ in range(20):
-        n = 60
-        xy = torch.rand(n, 2, generator=g) * 20
-        score = torch.rand(n, generator=g)
-        label = torch.randint(0, len(DETECTION_NAMES), (n,), generator=g)
-        k = circle_nms_keep(xy, score, label, RADII)
+    for xy, score, label, _ in random_scenes(0, 60, 20.0, len(DETECTION_NAMES)):
+        k = circle_nms(xy, score, label, RADII)[0]
         d = torch.cdist(xy, xy)
-        for j in range(n):
+        for j in range(len(xy)):
             higher = (score > score[j]) & (label == label[j]) & (d[:, j] < RADII[label])
             assert bool(k[j]) == (not bool(higher.any()))  # kept exactly when no higher box is near
 
@@ -76,23 +84,20 @@ def test_a_survivor_inherits_the_oldest_id_of_the_duplicates_it_drops() -> None:
     score = torch.tensor([0.9, 0.5, 0.8, 0.7, 0.6])
     label = torch.full((5,), CAR)
     ids = torch.tensor([7, 3, -1, 5, 9])
-    keep = circle_nms_keep(xy, score, label, RADII)
-    new = inherit_track_ids(xy, score, label, RADII, ids)
+    keep, new = circle_nms(xy, score, label, RADII, ids)
+    assert new is not None
     assert keep.tolist() == [True, False, True, False, True]
     assert new[keep].tolist() == [3, 5, 9]  # the fresh box takes the tracked slot's id; -1 takes one too
 
 
 def test_inherited_ids_stay_unique_among_survivors() -> None:
-    g = torch.Generator().manual_seed(1)
-    for _ in range(20):
-        n = 80
-        xy = torch.rand(n, 2, generator=g) * 15
-        score = torch.rand(n, generator=g)
-        label = torch.randint(0, 2, (n,), generator=g) * PED  # cars and pedestrians
+    for xy, score, label, g in random_scenes(1, 80, 15.0, 2, step=PED):  # cars and pedestrians
+        n = len(xy)
         ids = torch.randperm(n, generator=g)
         ids[torch.rand(n, generator=g) < 0.3] = -1
-        keep = circle_nms_keep(xy, score, label, RADII)
-        new = inherit_track_ids(xy, score, label, RADII, ids)[keep]
+        keep, all_ids = circle_nms(xy, score, label, RADII, ids)
+        assert all_ids is not None and circle_nms(xy, score, label, RADII)[0].equal(keep)
+        new = all_ids[keep]
         valid = new[new >= 0]
         assert len(valid.unique()) == len(valid)
         assert bool(((new <= ids[keep]) | (ids[keep] < 0)).all())  # an id only gets older

@@ -27,7 +27,15 @@ from typing import Any, Literal
 
 import numpy as np
 
-from .inputs import EvalInputError, _read_json, devkit_filter, load_gt, load_results
+from .inputs import (
+    EvalInputError,
+    GroundTruth,
+    PredBoxes,
+    _read_json,
+    devkit_filter,
+    load_gt,
+    load_results,
+)
 from .matching import candidate_pairs
 
 Score = Literal["last_sight", "one"]
@@ -52,10 +60,13 @@ def last_sight_scores(
     not observable before, or was missed there. NaN for observable boxes."""
     raw = _read_json(gt, "gt")
     g = load_gt(raw)
-    p = load_results(results, g)
+    return _last_sight(raw, g, load_results(results, g), radius_m)
+
+
+def _last_sight(raw_gt: Mapping[str, Any], g: GroundTruth, p: PredBoxes, radius_m: float) -> np.ndarray:
     b = g.boxes
     n_s = max(len(g.sample_tokens), 1)
-    timestamp = np.array([float(raw["samples"][t].get("timestamp", 0)) for t in g.sample_tokens])
+    timestamp = np.array([float(raw_gt["samples"][t].get("timestamp", 0)) for t in g.sample_tokens])
     if len(g.sample_tokens) and not np.all(np.isfinite(timestamp)):
         raise EvalInputError("gt: field 'timestamp': must be a number for every sample")
 
@@ -96,7 +107,13 @@ def persistence_oracle(
     raw_gt = _read_json(gt, "gt")
     raw_res = _read_json(results, "results")
     g = load_gt(raw_gt)
-    last = last_sight_scores(raw_gt, raw_res, radius_m)
+    last = _last_sight(raw_gt, g, load_results(raw_res, g), radius_m)
+    return _with_oracle(raw_gt, raw_res, g, last, score)
+
+
+def _with_oracle(
+    raw_gt: Mapping[str, Any], raw_res: Mapping[str, Any], g: GroundTruth, last: np.ndarray, score: Score
+) -> tuple[dict[str, Any], BoundCounts]:
     b = g.boxes
     counted = devkit_filter(b, g.bike_racks)
     hidden = ~b.observable & counted
@@ -124,21 +141,25 @@ def persistence_bounds(
     radius_m: float = 2.0,
 ) -> dict[str, Any]:
     """mAP_unobs as submitted and under both bounds, with the per-class APs of the score-1 bound:
-    ``{"hidden", "seen", "mAP_unobs", "bound_last_sight", "bound_one", "bound_one_class_aps"}``."""
+    ``{"hidden", "seen", "mAP_unobs", "bound_last_sight", "bound_one", "bound_one_class_aps"}``.
+    The GT is read and checked once for all three evaluations."""
     from .detection import evaluate_detection
 
     raw_gt = _read_json(gt, "gt")
     raw_res = _read_json(results, "results")
+    g = load_gt(raw_gt)
+    preds = load_results(raw_res, g)
+    last = _last_sight(raw_gt, g, preds, radius_m)
 
-    def unobs(res: Mapping[str, Any]) -> dict[str, Any]:
-        return evaluate_detection(raw_gt, res, tolerance=tolerance, subsets=("unobs",))["unobs"]
+    def unobs(res: Mapping[str, Any] | PredBoxes) -> dict[str, Any]:
+        return evaluate_detection(g, res, tolerance=tolerance, subsets=("unobs",))["unobs"]
 
-    last_res, counts = persistence_oracle(raw_gt, raw_res, "last_sight", radius_m)
-    one = unobs(persistence_oracle(raw_gt, raw_res, "one", radius_m)[0])
+    last_res, counts = _with_oracle(raw_gt, raw_res, g, last, "last_sight")
+    one = unobs(_with_oracle(raw_gt, raw_res, g, last, "one")[0])
     return {
         "hidden": counts.hidden,
         "seen": counts.seen,
-        "mAP_unobs": unobs(raw_res)["mAP"],
+        "mAP_unobs": unobs(preds)["mAP"],
         "bound_last_sight": unobs(last_res)["mAP"],
         "bound_one": one["mAP"],
         "bound_one_class_aps": one["mean_dist_aps"],

@@ -55,7 +55,7 @@ from beyondsight.model.motion_planning import (
     push_queue,
     rescore_plans,
 )
-from beyondsight.model.nms import circle_nms_keep, inherit_track_ids
+from beyondsight.model.nms import circle_nms
 from beyondsight.model.prior import TemporalPriorDecoder
 from beyondsight.model.sampling import FeatureSet
 
@@ -359,14 +359,14 @@ class BeyondSightModel(nn.Module):
                     plan_scores = rescore_plans(plans, plan_scores, res["top_traj"], res["boxes"], mask)
                 res["plan"] = plans[plan_scores.argmax()]
             if radius is not None:
-                xy = post.anchor[i, :, :2]
-                survivors = circle_nms_keep(xy, score[i], label[i], radius)
+                survivors, ids = circle_nms(
+                    post.anchor[i, :, :2], score[i], label[i], radius, outputs.track_ids[i]
+                )
                 ns, nidx = torch.where(survivors, score[i], torch.full_like(score[i], -1.0)).topk(k)
                 kept = nidx[ns >= 0]
                 res.update(self._detections(outputs, i, kept, score[i], label[i]))
-                res["track_ids"] = inherit_track_ids(xy, score[i], label[i], radius, outputs.track_ids[i])[
-                    kept
-                ]
+                assert ids is not None
+                res["track_ids"] = ids[kept]
             res.pop("top_traj", None)
             results.append({key: v.cpu() for key, v in res.items()})
         return results

@@ -27,42 +27,32 @@ VEHICLES = ("car", "truck", "bus", "trailer", "construction_vehicle")
 PHYSICAL_RADII: tuple[float, ...] = tuple(2.0 if n in VEHICLES else 0.5 for n in DETECTION_NAMES)
 
 
-def _suppression(xy: Tensor, score: Tensor, label: Tensor, radius: Tensor) -> tuple[Tensor, Tensor]:
-    """Score order ``(N,)`` and ``(N, N)`` bool in that order: row i suppresses column j."""
+def circle_nms(
+    xy: Tensor, score: Tensor, label: Tensor, radius: Tensor, track_ids: Tensor | None = None
+) -> tuple[Tensor, Tensor | None]:
+    """``(keep (N,) bool, track ids (N,) | None)`` of the ``N`` detections.
+
+    ``xy (N, 2)`` BEV centres, ``score (N,)``, ``label (N,)`` class indices, ``radius (C,)`` metres
+    per class. Ties in score keep the earlier detection. With ``track_ids (N,)``, a surviving box
+    takes the oldest (smallest) id among itself and the boxes it is the first surviving suppressor
+    of; -1 stays "no id". Why: a fresh query that re-detects a tracked actor outscores the propagated
+    slot holding the actor's id, and NMS drops that slot; without this the actor's output id
+    changes every frame. Each dropped box gives its id to one survivor, so ids stay unique.
+    """
+    n = xy.shape[0]
+    if n == 0:
+        return torch.zeros(0, dtype=torch.bool, device=xy.device), (
+            None if track_ids is None else track_ids.clone()
+        )
     order = torch.sort(score, descending=True, stable=True).indices
     p, lab = xy[order], label[order]
     close = torch.cdist(p, p) < radius[lab][:, None]
-    return order, torch.triu(close & (lab[:, None] == lab[None, :]), diagonal=1)
-
-
-def circle_nms_keep(xy: Tensor, score: Tensor, label: Tensor, radius: Tensor) -> Tensor:
-    """``(N,)`` bool: which of the ``N`` detections survive.
-
-    ``xy (N, 2)`` BEV centres, ``score (N,)``, ``label (N,)`` class indices, ``radius (C,)`` metres
-    per class. Ties in score keep the earlier detection.
-    """
-    n = xy.shape[0]
-    if n == 0:
-        return torch.zeros(0, dtype=torch.bool, device=xy.device)
-    order, sup = _suppression(xy, score, label, radius)
-    keep = torch.empty(n, dtype=torch.bool, device=xy.device)
-    keep[order] = ~sup.any(dim=0)
-    return keep
-
-
-def inherit_track_ids(xy: Tensor, score: Tensor, label: Tensor, radius: Tensor, track_ids: Tensor) -> Tensor:
-    """``(N,)`` track ids after NMS: a surviving box takes the oldest (smallest) id among itself and
-    the boxes it is the first surviving suppressor of; -1 stays "no id".
-
-    A fresh query that re-detects a tracked actor outscores the propagated slot holding the actor's
-    id, and NMS drops that slot. Without this the actor's output id changes every frame. Each
-    dropped box gives its id to one survivor, so ids stay unique.
-    """
-    n = xy.shape[0]
-    if n == 0:
-        return track_ids.clone()
-    order, sup = _suppression(xy, score, label, radius)
+    sup = torch.triu(close & (lab[:, None] == lab[None, :]), diagonal=1)  # row i drops column j
     alive = ~sup.any(dim=0)
+    keep = torch.empty(n, dtype=torch.bool, device=xy.device)
+    keep[order] = alive
+    if track_ids is None:
+        return keep, None
     by_alive = sup & alive[:, None]
     donor = by_alive.any(dim=0) & ~alive
     first = by_alive.to(torch.int8).argmax(dim=0)
@@ -74,4 +64,4 @@ def inherit_track_ids(xy: Tensor, score: Tensor, label: Tensor, radius: Tensor, 
     new = torch.where(best == none, torch.full_like(ids, -1), best)
     out = torch.empty_like(track_ids)
     out[order] = torch.where(alive, new, ids)
-    return out
+    return keep, out
