@@ -34,8 +34,10 @@ def test_demo_quick_end_to_end(tmp_path: Path) -> None:
         b = json.loads((work / name / "persistence_bound.json").read_text())
         assert b["mAP_unobs"] == m["detection"]["unobs"]["mAP"]
         assert 0 <= b["seen"] <= b["hidden"] and 0.0 <= b["bound_last_sight"] <= 1.0
+        assert sum(b["retention"]["n"]) == b["seen"]
         assert "trained in this run" in page
     assert (work / "tolerance.json").exists() and (work / "figures" / "occlusion_stats.png").exists()
+    assert (work / "figures" / "retention.png").exists() and "figures/retention.png" in page
     # a re-run resumes: nothing is simulated or trained again
     logs.clear()
     demo(work, cfg, log=logs.append)

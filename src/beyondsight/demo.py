@@ -81,9 +81,9 @@ def demo(
     from .sim.simulate import SimConfig, simulate
     from .train.loop import TrainConfig
     from .train.predict import predict, write_results
-    from .viz.report import write_report
+    from .viz.report import NAMES, write_report
     from .viz.scene import plot_scene
-    from .viz.stats import error_growth, occlusion_stats
+    from .viz.stats import error_growth, occlusion_stats, retention_curves
 
     cfg = cfg or DemoConfig()
     work = Path(work_dir)
@@ -170,6 +170,7 @@ def demo(
         bounds[name] = b
 
     occlusion_stats(data, "v1.0-sim-permanence", figs / "occlusion_stats.png")
+    retention_curves({n: b["retention"] for n, b in bounds.items()}, NAMES, figs / "retention.png")
     val_scene = json.loads((data / "v1.0-sim" / "splits.json").read_text())["val"][0]
     plot_scene(
         data,

@@ -8,7 +8,12 @@ import numpy as np
 import pytest
 
 from beyondsight.eval.detection import evaluate_detection
-from beyondsight.eval.persistence_bound import last_sight_scores, persistence_bounds, persistence_oracle
+from beyondsight.eval.persistence_bound import (
+    last_sight_scores,
+    persistence_bounds,
+    persistence_oracle,
+    retention,
+)
 
 ZERO_TOL = {g: (0.0, 0.0, 0.0) for g in ("vehicle", "cyclist", "pedestrian", "static")}
 
@@ -18,9 +23,9 @@ def _pose(x: float, cls: str) -> dict[str, Any]:
             "velocity": [0.0, 0.0], "detection_name": cls, "attribute_name": ""}  # fmt: skip
 
 
-def box(inst: str, x: float, hidden: bool = False, cls: str = "car") -> dict[str, Any]:
+def box(inst: str, x: float, hidden: bool = False, cls: str = "car", t: float = 0.5) -> dict[str, Any]:
     return _pose(x, cls) | {"instance_token": inst, "num_pts": 0 if hidden else 5, "observable": not hidden,
-                            "unobs_duration": 0.5 if hidden else 0.0}  # fmt: skip
+                            "unobs_duration": t if hidden else 0.0}  # fmt: skip
 
 
 def pred(x: float, score: float, cls: str = "car") -> dict[str, Any]:
@@ -109,3 +114,21 @@ def test_bad_score_mode_is_refused() -> None:
     gt, res = case()
     with pytest.raises(ValueError, match="score must be"):
         persistence_oracle(gt, res, score="best")  # type: ignore[arg-type]
+
+
+def test_retention_bins_the_seen_hidden_boxes_by_time_since_last_sight() -> None:
+    # a: seen at 0.8, then kept at 0.4 (0.5 s) and lost (1.0 s); e: seen at 0.5, kept at 0.5 (0.5 s);
+    # c: never observable, so not counted; a prediction of the wrong class near e does not count
+    gt, res = split(
+        [
+            ([box("a", 10), box("e", 30)], [pred(10, 0.8), pred(30.5, 0.5)]),
+            ([box("a", 10, True), box("e", 30, True), box("c", 50, True)],
+             [pred(10.5, 0.4), pred(30, 0.5), pred(30, 0.9, "pedestrian"), pred(50, 0.9)]),
+            ([box("a", 10, True, t=1.0)], [pred(30, 0.9)]),
+        ]
+    )  # fmt: skip
+    r = retention(gt, res)
+    assert r == {"t": [0.5, 1.0], "n": [2, 1], "kept": [1.0, 0.0], "score_ratio": [0.75, 0.0]}
+    assert persistence_bounds(gt, res, ZERO_TOL)["retention"] == r
+    # the last bin holds every longer gap
+    assert retention(gt, res, max_s=0.5)["n"] == [3]

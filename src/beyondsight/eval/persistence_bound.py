@@ -13,7 +13,9 @@ given detector:
   rank above every false positive.
 
 When even the ``"one"`` bound lies below a target, no change to the temporal path alone can reach
-it: the detector must first see more actors before they are hidden. This is a diagnostic with no
+it: the detector must first see more actors before they are hidden. `retention` measures the other
+half, over the same boxes: how many of them the model still has a prediction for, and how much of
+its last-sight score it kept, against time since the last sight. This is a diagnostic with no
 counterpart in the paper or the devkit, so it is written here.
 """
 
@@ -60,10 +62,14 @@ def last_sight_scores(
     not observable before, or was missed there. NaN for observable boxes."""
     raw = _read_json(gt, "gt")
     g = load_gt(raw)
-    return _last_sight(raw, g, load_results(results, g), radius_m)
+    return _last_sight(raw, g, load_results(results, g), radius_m)[0]
 
 
-def _last_sight(raw_gt: Mapping[str, Any], g: GroundTruth, p: PredBoxes, radius_m: float) -> np.ndarray:
+def _last_sight(
+    raw_gt: Mapping[str, Any], g: GroundTruth, p: PredBoxes, radius_m: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(last-sight score as in `last_sight_scores`, best same-class score within ``radius_m`` of every
+    GT box in its own sample, -inf where there is none)."""
     b = g.boxes
     n_s = max(len(g.sample_tokens), 1)
     timestamp = np.array([float(raw_gt["samples"][t].get("timestamp", 0)) for t in g.sample_tokens])
@@ -91,7 +97,7 @@ def _last_sight(raw_gt: Mapping[str, Any], g: GroundTruth, p: PredBoxes, radius_
     ok = same_actor & ~obs & np.isfinite(carried)
     out = np.full(len(b), np.nan)
     out[order[ok]] = carried[ok]
-    return out
+    return out, best
 
 
 def persistence_oracle(
@@ -107,7 +113,7 @@ def persistence_oracle(
     raw_gt = _read_json(gt, "gt")
     raw_res = _read_json(results, "results")
     g = load_gt(raw_gt)
-    last = _last_sight(raw_gt, g, load_results(raw_res, g), radius_m)
+    last = _last_sight(raw_gt, g, load_results(raw_res, g), radius_m)[0]
     return _with_oracle(raw_gt, raw_res, g, last, score)
 
 
@@ -140,8 +146,9 @@ def persistence_bounds(
     tolerance: Mapping[str, Any] | str | os.PathLike[str] | None = None,
     radius_m: float = 2.0,
 ) -> dict[str, Any]:
-    """mAP_unobs as submitted and under both bounds, with the per-class APs of the score-1 bound:
-    ``{"hidden", "seen", "mAP_unobs", "bound_last_sight", "bound_one", "bound_one_class_aps"}``.
+    """mAP_unobs as submitted and under both bounds, with the per-class APs of the score-1 bound and
+    the `retention` curve: ``{"hidden", "seen", "mAP_unobs", "bound_last_sight", "bound_one",
+    "bound_one_class_aps", "retention"}``.
     The GT is read and checked once for all three evaluations."""
     from .detection import evaluate_detection
 
@@ -149,7 +156,7 @@ def persistence_bounds(
     raw_res = _read_json(results, "results")
     g = load_gt(raw_gt)
     preds = load_results(raw_res, g)
-    last = _last_sight(raw_gt, g, preds, radius_m)
+    last, now = _last_sight(raw_gt, g, preds, radius_m)
 
     def unobs(res: Mapping[str, Any] | PredBoxes) -> dict[str, Any]:
         return evaluate_detection(g, res, tolerance=tolerance, subsets=("unobs",))["unobs"]
@@ -163,4 +170,45 @@ def persistence_bounds(
         "bound_last_sight": unobs(last_res)["mAP"],
         "bound_one": one["mAP"],
         "bound_one_class_aps": one["mean_dist_aps"],
+        "retention": _retention(g, last, now),
     }
+
+
+def retention(
+    gt: Mapping[str, Any] | str | os.PathLike[str],
+    results: Mapping[str, Any] | str | os.PathLike[str],
+    radius_m: float = 2.0,
+    step_s: float = 0.5,
+    max_s: float = 4.0,
+) -> dict[str, list[float]]:
+    """Does a model keep what it saw? Over the counted hidden GT boxes whose actor was detected at its
+    last sight (the boxes the bound adds), binned by time since that sight (``step_s`` bins, the last
+    one holding every t >= ``max_s``):
+
+    - ``kept``: the share with a same-class prediction within ``radius_m`` now, at any score;
+    - ``score_ratio``: the median of (best such score now) / (score at the last sight), 0 where
+      nothing is near: how much of its belief the model carries into the occlusion.
+
+    ``{"t", "n", "kept", "score_ratio"}``, one entry per non-empty bin. The paper's claim in one
+    curve: a baseline's ``kept`` falls with t, a permanence model's stays."""
+    raw_gt = _read_json(gt, "gt")
+    g = load_gt(raw_gt)
+    last, now = _last_sight(raw_gt, g, load_results(results, g), radius_m)
+    return _retention(g, last, now, step_s, max_s)
+
+
+def _retention(
+    g: GroundTruth, last: np.ndarray, now: np.ndarray, step_s: float = 0.5, max_s: float = 4.0
+) -> dict[str, list[float]]:
+    b = g.boxes
+    seen = np.isfinite(last) & devkit_filter(b, g.bike_racks)
+    t = np.minimum(np.round(b.unobs_duration[seen] / step_s) * step_s, max_s)
+    ratio = np.where(np.isfinite(now[seen]), now[seen], 0.0) / np.maximum(last[seen], 1e-9)
+    out: dict[str, list[float]] = {"t": [], "n": [], "kept": [], "score_ratio": []}
+    for tb in np.unique(t):
+        m = t == tb
+        out["t"].append(float(tb))
+        out["n"].append(int(m.sum()))
+        out["kept"].append(float(np.isfinite(now[seen][m]).mean()))
+        out["score_ratio"].append(float(np.median(ratio[m])))
+    return out

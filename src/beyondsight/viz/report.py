@@ -5,7 +5,8 @@ tracking and prediction; observability-conditioned detection and prediction; abl
 permanence by occlusion duration; the persistence upper bound of each model's detector (ours, not
 the paper's); label quality (holdout, and against the simulator's truth);
 adaptive matching coefficients; the annotation statistics. Figures: BEV frames where the baseline
-drops an occluded actor and BeyondSight keeps it, occlusion statistics, error growth.
+drops an occluded actor and BeyondSight keeps it, retention of hidden actors against time since last
+sight, occlusion statistics, error growth.
 """
 
 from __future__ import annotations
@@ -290,6 +291,9 @@ def write_report(work: Path, stats: dict, quality: dict, tol: dict, metrics: dic
     img = []
     for name, caption in (("qualitative.png", qual_caption),
                           ("scene.png", "A validation scene of nuScenes-Permanence (boxes by provenance)"),
+                          ("retention.png", "Does each model keep the hidden actors it saw? Left: share of hidden GT boxes "
+                           "whose actor the model detected at its last sight that still have a same-class prediction within 2 m; "
+                           "right: median of the best such score over the score at the last sight"),
                           ("occlusion_stats.png", "Occlusion statistics"),
                           ("error_growth.png", "Reconstruction error growth with the fitted 90 % tolerance")):  # fmt: skip
         if (figs / name).exists() and (name != "qualitative.png" or qual):

@@ -1,4 +1,5 @@
-"""Statistics figures: reconstruction error growth with the fitted tolerance, occlusion statistics.
+"""Statistics figures: reconstruction error growth with the fitted tolerance, occlusion statistics,
+and how long each model keeps the hidden actors it saw (retention).
 
 The paper's supplementary figure of occlusion statistics (distribution of full-occlusion durations,
 and of the ego distance of unobservable actors) and the (commented-out) "extrapolation error growth
@@ -97,5 +98,30 @@ def occlusion_stats(dataroot: str | os.PathLike[str], version: str, out: str | o
     fig.suptitle(
         f"{version}: {len(durations)} occlusion intervals, {len(dists)} unobservable boxes", fontsize=9
     )
+    fig.tight_layout()
+    return _save(fig, out)
+
+
+def retention_curves(curves: dict[str, dict], labels: dict[str, str], out: str | os.PathLike[str]) -> Path:
+    """Per model, against time since the actor was last observed: the share of hidden actors seen at
+    their last sight that still have a prediction within 2 m, and the median score kept
+    (`eval.persistence_bound.retention`)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    for name, c in curves.items():
+        style = "-" if name in ("baseline-standard", "baseline-permanence", "beyondsight") else ":"
+        axes[0].plot(c["t"], c["kept"], style, marker="o", ms=3, label=labels.get(name, name))
+        axes[1].plot(c["t"], c["score_ratio"], style, marker="o", ms=3, label=labels.get(name, name))
+    axes[0].set_ylabel("kept (prediction within 2 m, any score)")
+    axes[1].set_ylabel("median score now / at last sight")
+    for ax in axes:
+        ax.set_xlabel("time since last observed (s; last point: and longer)")
+        ax.set_ylim(0, 1.05)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
     fig.tight_layout()
     return _save(fig, out)
