@@ -156,6 +156,9 @@ def test_config_rejects_inconsistent_switches_and_unknown_fields() -> None:
         preset("sim-small", not_a_field=1)
     with pytest.raises(KeyError):
         preset("nope")
+    with pytest.raises(ValueError, match="track_handover needs decode_nms_radius"):
+        preset("nuscenes-r50", track_handover=True)
+    assert preset("sim-small").track_handover and not preset("nuscenes-r50").track_handover
     assert preset("sim-small", baseline=True).is_baseline
     full = preset("nuscenes-r50")
     assert (full.num_anchors, full.num_decoder_layers, full.num_temp_instances, full.num_keypoints) == (

@@ -8,6 +8,7 @@ from beyondsight.model.instance_bank import (
     TemporalState,
     assign_track_ids,
     cache_instances,
+    hand_over_track_ids,
     prepare_state,
     propagate_constant_velocity,
 )
@@ -75,3 +76,23 @@ def test_detach_and_reset_return_new_values() -> None:
     assert s.valid.tolist() == [True, True] and r.valid.tolist() == [False, True]
     s.feature.requires_grad_(True)
     assert not s.detach().feature.requires_grad
+
+
+def test_a_fresh_slot_that_replaces_a_lost_propagated_slot_continues_its_id() -> None:
+    # propagated slots 0-2: 0 lost (0.1) next to fresh 3, 1 still confident next to fresh 4,
+    # 2 lost with no fresh slot near; fresh 5 is alone, fresh 6 has no id; fresh 7 is a pedestrian
+    # 1.5 m from slot 0
+    xy = torch.tensor([[[0.0, 0.0], [10.0, 0.0], [20.0, 0.0], [0.5, 0.0], [10.3, 0.0], [40.0, 0.0],
+                        [0.6, 0.0], [1.5, 0.0]]])  # fmt: skip
+    conf = torch.tensor([[0.1, 0.9, 0.05, 0.8, 0.7, 0.6, 0.1, 0.9]])
+    label = torch.tensor([[0, 0, 0, 0, 0, 0, 0, 1]])
+    ids = torch.tensor([[3, 4, 5, 10, 11, 12, -1, 13]])
+    radius = torch.tensor([2.0, 0.5])
+    out = hand_over_track_ids(xy, conf, label, ids, 3, radius, 0.2)
+    # 3 takes 0's id (nearest, mutual); the pedestrian 7 is beyond its 0.5 m radius; 0 is released
+    assert out.tolist() == [[-1, 4, 5, 3, 11, 12, -1, 13]]
+    # with a car radius for 7 too, 3 and 7 both reach slot 0: the mutual nearest (3) wins, ids stay unique
+    out = hand_over_track_ids(xy, conf, label, ids, 3, torch.tensor([2.0, 2.0]), 0.2)
+    assert out.tolist() == [[-1, 4, 5, 3, 11, 12, -1, 13]]
+    valid = out[out >= 0]
+    assert len(valid.unique()) == len(valid)

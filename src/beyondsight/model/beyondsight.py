@@ -35,6 +35,7 @@ from beyondsight.model.instance_bank import (
     TemporalState,
     assign_track_ids,
     cache_instances,
+    hand_over_track_ids,
     prepare_state,
     propagate_constant_velocity,
     update_evidence,
@@ -184,6 +185,16 @@ class BeyondSightModel(nn.Module):
 
         conf = posterior.cls.detach().max(dim=-1).values.sigmoid()
         track_ids, next_id = assign_track_ids(conf, state, cfg.tracking_threshold)
+        if cfg.track_handover and not self.training and cfg.decode_nms_radius is not None:
+            track_ids = hand_over_track_ids(
+                posterior.anchor[..., :2].detach(),
+                conf,
+                posterior.cls.detach().argmax(dim=-1),
+                track_ids,
+                cfg.num_temp_instances,
+                conf.new_tensor(cfg.decode_nms_radius),
+                cfg.tracking_threshold,
+            )
         evidence = (
             update_evidence(state, obs_layers[-1].cls, dt, cfg.tracking_threshold)
             if cfg.prior_evidence

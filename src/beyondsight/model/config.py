@@ -130,6 +130,9 @@ class ModelConfig:
     decode_nms_radius: tuple[float, ...] | None = None
     #: a slot gets a new track id once its confidence reaches this (SparseDrive: 0.2).
     tracking_threshold: float = 0.2
+    #: at inference a fresh slot that replaces a propagated slot on an actor continues its track id
+    #: (`instance_bank.hand_over_track_ids`, within ``decode_nms_radius``); False: SparseDrive's ids.
+    track_handover: bool = False
     # --- BeyondSight decoders (kept lightweight: < 5 % parameters in nuscenes-r50) ---
     prior_layers: int = 1
     prior_ffn_dims: int = 128
@@ -183,6 +186,8 @@ class ModelConfig:
                 f"decode_nms_radius needs one radius per class ({self.num_classes}), "
                 f"got {len(self.decode_nms_radius)}"
             )
+        if self.track_handover and self.decode_nms_radius is None:
+            raise ValueError("track_handover needs decode_nms_radius (its radius per class)")
 
     @property
     def num_keypoints(self) -> int:
@@ -208,7 +213,8 @@ SWITCHES: tuple[str, ...] = ("temporal_prior", "posterior_fusion", "unobs_superv
 
 def _sim_small() -> dict[str, Any]:
     # circle NMS: a few CPU epochs leave duplicate queries on an actor (model/nms.py)
-    return {"name": "sim-small", "decode_nms_radius": PHYSICAL_RADII}
+    # and the fresh query that takes an actor over continues its track id (instance_bank.py)
+    return {"name": "sim-small", "decode_nms_radius": PHYSICAL_RADII, "track_handover": True}
 
 
 def _nuscenes_r50() -> dict[str, Any]:
