@@ -28,6 +28,7 @@ def test_demo_quick_end_to_end(tmp_path: Path) -> None:
                   "Object permanence by occlusion duration", "Ablation", "Upper bound on mAP_unobs"):  # fmt: skip
         assert title in page
     assert "+ Temporal prior (permanence annotations)" in page
+    assert "<th>AMOTP (m)</th><th>recall</th><th>IDS</th>" in page
     for name in ("baseline-standard", "baseline-permanence", "beyondsight", "ablation-prior"):
         m = json.loads((work / name / "metrics.json").read_text())
         assert {"nuscenes", "obs", "unobs", "all"} <= set(m["detection"])

@@ -73,12 +73,16 @@ def _perception(metrics: dict[str, dict]) -> str:
     rows = []
     for name, m in metrics.items():
         d = _get(m, "detection", "nuscenes", default={})
-        rows.append([NAMES.get(name, name), _f(d.get("mAP")), _f(d.get("NDS")), _f(_get(m, "tracking", "nuscenes", "amota")),
+        t = _get(m, "tracking", "nuscenes", default={})
+        ids = t.get("ids")
+        rows.append([NAMES.get(name, name), _f(d.get("mAP")), _f(d.get("NDS")), _f(t.get("amota")), _f(t.get("amotp")),
+                     _f(t.get("recall")), "-" if ids is None else f"{ids:.0f}",
                      _f(_get(m, "motion", "obs", "car", "minADE")), _f(_get(m, "motion", "obs", "car", "EPA"))])  # fmt: skip
     return _table(
         "Perception, tracking and prediction (standard protocol)",
-        ["Method", "mAP", "NDS", "AMOTA", "minADE", "EPA"],
+        ["Method", "mAP", "NDS", "AMOTA", "AMOTP (m)", "recall", "IDS", "minADE", "EPA"],
         rows,
+        "Tracking: the devkit's tracking_nips_2019 evaluation; AMOTP, recall and IDS as the paper's supplementary lists them.",
     )
 
 
