@@ -114,3 +114,68 @@ def test_the_map_lets_the_prior_see_a_stop_ahead() -> None:
         res, _ = prior.predict("vehicle", x)
         errs[label] = np.hypot(*(y - res).transpose(2, 0, 1))[:, 8:][m[:, 8:]].mean()
     assert errs["map"] < 0.7 * errs["none"]
+
+
+def _expansion_json() -> dict:
+    """A minimal nuScenes map expansion (v1.3) of the same T: the devkit's `NuScenesMap` loads it.
+    The intersection is a road segment with ``is_intersection``; one eastbound lane along
+    y = -1.75 is a straight arcline path (shape LSR with only its straight part)."""
+    corners = [(100.0, -9.5), (119.0, -9.5), (119.0, 9.5), (100.0, 9.5)]
+    lane_corners = [(0.0, -3.5), (100.0, -3.5), (100.0, 0.0), (0.0, 0.0)]
+    nodes = [{"token": f"n{i}", "x": x, "y": y} for i, (x, y) in enumerate(corners + lane_corners)]
+    empty = ("drivable_area", "road_block", "ped_crossing", "walkway", "stop_line", "carpark_area",
+             "road_divider", "lane_divider", "traffic_light", "line", "lane_connector")  # fmt: skip
+    return {
+        "version": "1.3",
+        "canvas_edge": [300.0, 300.0],
+        "node": nodes,
+        "polygon": [
+            {"token": "p0", "exterior_node_tokens": ["n0", "n1", "n2", "n3"], "holes": []},
+            {"token": "p1", "exterior_node_tokens": ["n4", "n5", "n6", "n7"], "holes": []},
+        ],
+        "road_segment": [
+            {"token": "rs0", "polygon_token": "p0", "is_intersection": True, "drivable_area_token": ""}
+        ],
+        "lane": [
+            {
+                "token": "l0",
+                "polygon_token": "p1",
+                "lane_type": "CAR",
+                "from_edge_line_token": "",
+                "to_edge_line_token": "",
+                "left_lane_divider_segments": [],
+                "right_lane_divider_segments": [],
+            }
+        ],
+        "arcline_path_3": {
+            "l0": [
+                {
+                    "start_pose": [0.0, -1.75, 0.0],
+                    "end_pose": [100.0, -1.75, 0.0],
+                    "shape": "LSR",
+                    "radius": 999.0,
+                    "segment_length": [0.0, 100.0, 0.0],
+                }
+            ]
+        },
+        "connectivity": {"l0": {"incoming": [], "outgoing": []}},
+        **{name: [] for name in empty},
+    }
+
+
+def test_map_context_from_a_nuscenes_map_expansion(tmp_path) -> None:
+    # real nuScenes: no simulator json beside the raster, the devkit's map expansion instead
+    (tmp_path / "maps" / "expansion").mkdir(parents=True)
+    (tmp_path / "maps" / "expansion" / "boston-seaport.json").write_text(json.dumps(_expansion_json()))
+    MC.nuscenes_map.cache_clear()
+    ctx = MC.map_context(tmp_path, {"filename": "maps/raster.png"}, "boston-seaport")
+    assert ctx is not None
+    assert ctx.intersections.bounds == (100.0, -9.5, 119.0, 9.5)
+    x = np.array([70.0, 110.0, 50.0])
+    y = np.array([-1.75, 0.0, -5.25])
+    f = ctx.features(x, y, np.zeros(3))
+    assert np.allclose(f[:, MC.CONTEXT_NAMES.index("dist")], [30.0, 0.0, 50.0])
+    assert f[:, MC.CONTEXT_NAMES.index("inside")].tolist() == [0, 1, 0]
+    # the lane centre line is 3.5 m to the left of a car in the next lane, and parallel to it
+    assert np.isclose(f[2, MC.CONTEXT_NAMES.index("lat")], 3.5, atol=1e-6)
+    assert np.isclose(f[2, MC.CONTEXT_NAMES.index("sin_rel")], 0.0, atol=1e-6)
