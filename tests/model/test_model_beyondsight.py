@@ -223,3 +223,25 @@ def test_set_anchors_replaces_the_data_free_anchors() -> None:
     model.set_anchors(detection=det, motion=torch.zeros(10, 6, 12, 2), plan=torch.ones(3, 6, 6, 2))
     assert torch.equal(model.anchor.data, det)
     assert torch.all(model.motion.plan_anchor == 1)
+
+
+def test_ego_odometry_feeds_the_ego_displacement_of_prev_to_cur_to_the_planner() -> None:
+    torch.manual_seed(0)
+    model = build_model("sim-small", backbone=None, **TINY, ego_odometry=True).eval()
+    seen: list = []
+    real = model.motion.forward
+    model.motion.forward = lambda *a, **k: seen.append(k["ego_velocity"]) or real(*a, **k)
+    batch = lidar_batch()  # the previous ego origin lies 1 m behind: 2 m/s forward over 0.5 s
+    with torch.no_grad():
+        _, state = model(batch, None, stage=2)
+        model(batch, state, stage=2)
+    assert torch.equal(seen[0], torch.zeros(2, 2))  # no history yet
+    torch.testing.assert_close(seen[1], torch.tensor([[2.0, 0.0], [2.0, 0.0]]))
+    # off (the default): the head keeps SparseDrive's rule, the last predicted ego status
+    seen.clear()
+    off = build_model("sim-small", **TINY).eval()
+    real_off = off.motion.forward
+    off.motion.forward = lambda *a, **k: seen.append(k["ego_velocity"]) or real_off(*a, **k)
+    with torch.no_grad():
+        off(batch, None, stage=2)
+    assert seen == [None]

@@ -87,6 +87,21 @@ def test_head_predicts_modes_for_every_agent_and_plans_per_command() -> None:
     torch.testing.assert_close(out["top_traj"], rel + anchor[:, :, None, :2])
 
 
+def test_the_ego_anchor_moves_at_the_given_odometry_or_the_last_predicted_status() -> None:
+    torch.manual_seed(0)
+    head, enc = MotionPlanningHead(CFG, 32).eval(), AnchorEncoder(32)
+    b, n = 2, 16
+    s = TemporalState.empty(b, 8, 32, CFG.queue_length, torch.device("cpu"))
+    s.ego_status[:] = torch.tensor([4.0, 0.0, 0.0, 0.0, 0.0, 4.0])
+    args = (torch.randn(b, n, 32), torch.randn(b, n, 11), torch.randn(b, n, 10), torch.arange(n).expand(b, n),
+            torch.randn(b, 32), s, enc)  # fmt: skip
+    default = head(*args)["plan_cls"]
+    # odometry equal to the predicted status changes nothing; another speed changes the plan scores
+    torch.testing.assert_close(head(*args, ego_velocity=s.ego_status[:, :2])["plan_cls"], default)
+    faster = head(*args, ego_velocity=torch.tensor([[12.0, 0.0], [12.0, 0.0]]))["plan_cls"]
+    assert not torch.allclose(faster, default)
+
+
 def test_rescoring_ranks_a_colliding_plan_below_a_free_one() -> None:
     t = torch.arange(1, 7, dtype=torch.float32)
     straight = torch.stack([t * 2.0, torch.zeros(6)], -1)

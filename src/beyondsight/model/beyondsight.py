@@ -204,6 +204,10 @@ class BeyondSightModel(nn.Module):
         ego_feature = self.motion.ego_query(self._ego_map(feats))
         motion: dict[str, Tensor] = {}
         if stage >= 2:
+            # odometry: the ego's own displacement over the last frame, which the temporal warp uses
+            odometry = torch.where(
+                valid[:, None], -batch.prev_to_cur[:, :2, 3] / dt[:, None], torch.zeros_like(dt)[:, None]
+            )
             motion = self.motion(
                 posterior.feature,
                 posterior.anchor,
@@ -212,6 +216,7 @@ class BeyondSightModel(nn.Module):
                 ego_feature,
                 state,
                 self.anchor_encoder,
+                ego_velocity=odometry if cfg.ego_odometry else None,
             )
             ego_feature = motion["ego_feature"]
         new_state = cache_instances(

@@ -133,6 +133,10 @@ class ModelConfig:
     #: at inference a fresh slot that replaces a propagated slot on an actor continues its track id
     #: (`instance_bank.hand_over_track_ids`, within ``decode_nms_radius``); False: SparseDrive's ids.
     track_handover: bool = False
+    #: the ego anchor's velocity is the ego's odometry over the last frame (from ``prev_to_cur``, which
+    #: the temporal warp already uses) instead of the last predicted ego status: a LiDAR sweep
+    #: motion-compensated by the ego poses shows no ego speed, so the planner otherwise cannot know it.
+    ego_odometry: bool = False
     # --- BeyondSight decoders (kept lightweight: < 5 % parameters in nuscenes-r50) ---
     prior_layers: int = 1
     prior_ffn_dims: int = 128

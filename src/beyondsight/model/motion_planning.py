@@ -191,14 +191,16 @@ class MotionPlanningHead(nn.Module):
         ego_feature: Tensor,
         state: TemporalState,
         anchor_encoder: nn.Module,
+        ego_velocity: Tensor | None = None,
     ) -> dict[str, Tensor]:
         """Motion/plan predictions (see `batch.Outputs`) plus ``ego_feature (B, D)`` after the decoder,
-        ``top_query (B, N, D)`` and ``top_traj (B, N, T, 2)`` (top mode, ego-frame positions)."""
+        ``top_query (B, N, D)`` and ``top_traj (B, N, T, 2)`` (top mode, ego-frame positions).
+        ``ego_velocity (B, 2)``: the ego anchor's velocity (odometry); None: SparseDrive's rule."""
         cfg = self.cfg
         b, n, d = feature.shape
         # the ego anchor moves at the last predicted ego velocity (SparseDrive: prev_ego_status)
         ego_anchor = self.ego_anchor.expand(b, 1, -1).clone()
-        ego_anchor[:, 0, VX : VY + 1] = state.ego_status[:, :2]
+        ego_anchor[:, 0, VX : VY + 1] = state.ego_status[:, :2] if ego_velocity is None else ego_velocity
         embed = anchor_encoder(torch.cat([anchor, ego_anchor], dim=1))
         x = torch.cat([feature, ego_feature[:, None]], dim=1)
         # InstanceQueue history (+ the query itself, so no row is fully masked)
