@@ -50,8 +50,8 @@ class DemoConfig:
     scenes: int = 40
     n_keyframes: int = 40
     seed: int = 0
-    stage1_epochs: float = 3.0
-    stage2_epochs: float = 0.75
+    stage1_epochs: float = 8.0
+    stage2_epochs: float = 1.5
     max_steps: int | None = None
     batch_size: int = 2
     #: further rows of the paper's ablation table (permanence annotations); the default demo takes
