@@ -60,7 +60,7 @@ def test_committed_checkpoint_only_for_its_annotations_and_model_revision(tmp_pa
     (ckpt.parent / "meta.json").write_text(json.dumps(meta))
     assert _matches(ckpt, cfg, data, "v")
     assert not _matches(ckpt, DemoConfig(scenes=8), data, "v")
-    assert not _matches(ckpt, DemoConfig(stage1_epochs=8.0), data, "v")  # another schedule
+    assert not _matches(ckpt, DemoConfig(stage1_epochs=3.0), data, "v")  # another schedule
     assert not _matches(ckpt, DemoConfig(model_overrides={}), data, "v")
     (ckpt.parent / "meta.json").write_text(json.dumps(meta | {"model_revision": 1}))
     assert not _matches(ckpt, cfg, data, "v")  # trained with older model code

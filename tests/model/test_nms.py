@@ -62,7 +62,7 @@ def test_decode_keeps_no_same_class_pair_within_the_radius() -> None:
     out.posterior.anchor[0, 1, :2] = out.posterior.anchor[0, 0, :2] + 0.3
     out.posterior.cls[0, :2] = out.posterior.cls[0, 0]
     with_nms = model.decode(out)[0]
-    plain = build_model("sim-small", **cfg, decode_nms_radius=None)
+    plain = build_model("sim-small", **cfg, decode_nms_radius=None, track_handover=False)
     plain.load_state_dict(model.state_dict())
     without = plain.decode(out)[0]
     assert len(without["scores"]) == 24 and len(with_nms["scores"]) < 24
