@@ -19,7 +19,6 @@ This is the measurement behind docs/model.md's departures 2-4:
 
 from __future__ import annotations
 
-import argparse
 from collections import defaultdict
 
 import numpy as np
@@ -30,6 +29,7 @@ from beyondsight.model.instance_bank import with_assignment
 from beyondsight.model.losses import match, select_targets
 from beyondsight.train.dataset import SceneDataset
 from beyondsight.train.loop import collate, load_model
+from probe_common import probe_parser
 
 NEAR_M = 2.0
 MAX_HIDDEN_FRAMES = 4
@@ -103,12 +103,7 @@ def probe(checkpoint: str, dataroot: str, version: str, split: str, scenes: int)
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--checkpoint", required=True)
-    ap.add_argument("--dataroot", default="work/data")
-    ap.add_argument("--version", default="v1.0-sim-permanence")
-    ap.add_argument("--split", default="train")
-    ap.add_argument("--scenes", type=int, default=4)
+    ap = probe_parser(__doc__, split="train")
     a = ap.parse_args()
     out = probe(a.checkpoint, a.dataroot, a.version, a.split, a.scenes)
     hidden = sum(len(v) for key, v in out.items() if key.startswith("hidden"))

@@ -13,14 +13,14 @@ This is the measurement behind docs/model.md "Departure 6: track id handover":
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 from collections import Counter
 
 import torch
 
 from beyondsight.train.dataset import SceneDataset
-from beyondsight.train.loop import collate, load_model
+from beyondsight.train.loop import load_model
+from probe_common import probe_parser, stream
 
 NEAR_M = 2.0
 CAR = 0
@@ -47,44 +47,38 @@ def probe(checkpoint: str, dataroot: str, version: str, scenes: int, handover: b
     thr = model.cfg.tracking_threshold
     ds = SceneDataset(dataroot, version, "val", model.cfg.point_cloud_range, observability_aware=True)
     why: Counter = Counter()
-    for sc in range(min(scenes, len(ds.scenes))):
-        state, last = None, {}
-        for k in range(ds.scene_lengths()[sc]):
-            f = ds.frame(sc, k)
-            f.scene_start = state is None
-            prev_ids = None if state is None else state.track_ids[0].clone()
-            out, state = model(collate([f], "cpu"), state, stage=2)
-            det = model.decode(out)[0]
-            score = out.posterior.cls[0].sigmoid().max(dim=-1).values
-            cur = {}
-            for j in range(len(f.boxes)):
-                if f.labels[j] != CAR or not f.observable[j]:
-                    continue
-                xy = torch.as_tensor(f.boxes[j, :2], dtype=torch.float32)
-                d = torch.hypot(det["boxes"][:, 0] - xy[0], det["boxes"][:, 1] - xy[1])
-                near = (d < NEAR_M) & (det["labels"] == CAR) & (det["track_ids"] >= 0)
-                if not near.any():
-                    continue
-                tid = int(det["track_ids"][torch.where(near, det["scores"], -1.0).argmax()])
-                actor = int(f.track_ids[j])
-                cur[actor] = tid
-                old = last.get(actor)
-                if old is None:
-                    continue
-                if old == tid:
-                    why["same id"] += 1
-                else:
-                    why[_where_is(old, out.track_ids[0], prev_ids, out.posterior, score, xy, thr)] += 1
-            last = cur
+    last: dict[int, int] = {}
+    for f, before, out, _ in stream(model, ds, scenes):
+        if before is None:  # a new scene
+            last = {}
+        prev_ids = None if before is None else before.track_ids[0]
+        det = model.decode(out)[0]
+        score = out.posterior.cls[0].sigmoid().max(dim=-1).values
+        cur = {}
+        for j in range(len(f.boxes)):
+            if f.labels[j] != CAR or not f.observable[j]:
+                continue
+            xy = torch.as_tensor(f.boxes[j, :2], dtype=torch.float32)
+            d = torch.hypot(det["boxes"][:, 0] - xy[0], det["boxes"][:, 1] - xy[1])
+            near = (d < NEAR_M) & (det["labels"] == CAR) & (det["track_ids"] >= 0)
+            if not near.any():
+                continue
+            tid = int(det["track_ids"][torch.where(near, det["scores"], -1.0).argmax()])
+            actor = int(f.track_ids[j])
+            cur[actor] = tid
+            old = last.get(actor)
+            if old is None:
+                continue
+            if old == tid:
+                why["same id"] += 1
+            else:
+                why[_where_is(old, out.track_ids[0], prev_ids, out.posterior, score, xy, thr)] += 1
+        last = cur
     return why
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--checkpoint", required=True)
-    ap.add_argument("--dataroot", default="work/data")
-    ap.add_argument("--version", default="v1.0-sim-permanence")
-    ap.add_argument("--scenes", type=int, default=4)
+    ap = probe_parser(__doc__, split=None)
     ap.add_argument("--handover", choices=("on", "off", "preset"), default="preset")
     a = ap.parse_args()
     handover = None if a.handover == "preset" else a.handover == "on"

@@ -13,14 +13,13 @@ loses them shows the observation's low confidences.
 
 from __future__ import annotations
 
-import argparse
-
 import numpy as np
 import torch
 
 from beyondsight.model.anchors import decode_boxes
 from beyondsight.train.dataset import SceneDataset
 from beyondsight.train.loop import collate, load_model
+from probe_common import probe_parser
 
 RADIUS_M = 2.0
 RANGE_M = 40.0
@@ -59,12 +58,7 @@ def probe(checkpoint: str, dataroot: str, version: str, split: str, scenes: int)
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--checkpoint", required=True)
-    ap.add_argument("--dataroot", default="work/data")
-    ap.add_argument("--version", default="v1.0-sim-permanence")
-    ap.add_argument("--split", default="val")
-    ap.add_argument("--scenes", type=int, default=4)
+    ap = probe_parser(__doc__, split="val")
     args = ap.parse_args()
     stats = probe(args.checkpoint, args.dataroot, args.version, args.split, args.scenes)
     print(f"| place / GT | boxes | mean | median | P75 | share > 0.3 |  ({args.checkpoint})")

@@ -18,13 +18,12 @@ This is the measurement behind docs/model.md "Why L2 is 5 m":
 
 from __future__ import annotations
 
-import argparse
-
 import numpy as np
 import torch
 
 from beyondsight.train.dataset import SceneDataset
-from beyondsight.train.loop import collate, load_model
+from beyondsight.train.loop import load_model
+from probe_common import probe_parser, stream
 
 
 @torch.no_grad()
@@ -33,26 +32,21 @@ def probe(checkpoint: str, dataroot: str, version: str, split: str, scenes: int)
     model, _ = load_model(checkpoint)
     ds = SceneDataset(dataroot, version, split, model.cfg.point_cloud_range, observability_aware=True)
     speed_pred, speed_true, l2 = [], [], {"chosen": [], "best mode": [], "constant velocity": []}
-    for sc in range(min(scenes, len(ds.scenes))):
-        state = None
-        for k in range(ds.scene_lengths()[sc]):
-            f = ds.frame(sc, k)
-            f.scene_start = state is None
-            out, state = model(collate([f], "cpu"), state, stage=2)
-            speed_pred.append(float(out.ego_status[0, 0]))
-            speed_true.append(float(f.ego_status[0]))
-            if not f.ego_future_mask.all():
-                continue
-            future = torch.as_tensor(f.ego_future, dtype=torch.float32)
-            plans = out.plan_reg[0, int(out.command[0])]
+    for f, _, out, _ in stream(model, ds, scenes):
+        speed_pred.append(float(out.ego_status[0, 0]))
+        speed_true.append(float(f.ego_status[0]))
+        if not f.ego_future_mask.all():
+            continue
+        future = torch.as_tensor(f.ego_future, dtype=torch.float32)
+        plans = out.plan_reg[0, int(out.command[0])]
 
-            def err(plan: torch.Tensor, future: torch.Tensor = future) -> float:
-                return float(torch.linalg.vector_norm(plan - future, dim=-1).mean())
+        def err(plan: torch.Tensor, future: torch.Tensor = future) -> float:
+            return float(torch.linalg.vector_norm(plan - future, dim=-1).mean())
 
-            l2["chosen"].append(err(model.decode(out)[0]["plan"]))
-            l2["best mode"].append(min(err(p) for p in plans))
-            v = torch.as_tensor(f.ego_status[:2], dtype=torch.float32) * 0.5  # m per 0.5 s step
-            l2["constant velocity"].append(err(v * torch.arange(1, 7)[:, None]))
+        l2["chosen"].append(err(model.decode(out)[0]["plan"]))
+        l2["best mode"].append(min(err(p) for p in plans))
+        v = torch.as_tensor(f.ego_status[:2], dtype=torch.float32) * 0.5  # m per 0.5 s step
+        l2["constant velocity"].append(err(v * torch.arange(1, 7)[:, None]))
     p, t = np.array(speed_pred), np.array(speed_true)
     out = {
         "frames": float(len(p)),
@@ -65,12 +59,7 @@ def probe(checkpoint: str, dataroot: str, version: str, split: str, scenes: int)
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--checkpoint", required=True)
-    ap.add_argument("--dataroot", default="work/data")
-    ap.add_argument("--version", default="v1.0-sim-permanence")
-    ap.add_argument("--split", default="val")
-    ap.add_argument("--scenes", type=int, default=4)
+    ap = probe_parser(__doc__)
     a = ap.parse_args()
     for k, v in probe(a.checkpoint, a.dataroot, a.version, a.split, a.scenes).items():
         print(f"{k:>28s}: {v:.3f}")

@@ -170,7 +170,12 @@ def demo(
         bounds[name] = b
 
     occlusion_stats(data, "v1.0-sim-permanence", figs / "occlusion_stats.png")
-    retention_curves({n: b["retention"] for n, b in bounds.items()}, NAMES, figs / "retention.png")
+    retention_curves(
+        {n: b["retention"] for n, b in bounds.items()},
+        NAMES,
+        figs / "retention.png",
+        [n for n, _, _ in MODELS],
+    )
     val_scene = json.loads((data / "v1.0-sim" / "splits.json").read_text())["val"][0]
     plot_scene(
         data,

@@ -205,8 +205,12 @@ class BeyondSightModel(nn.Module):
         motion: dict[str, Tensor] = {}
         if stage >= 2:
             # odometry: the ego's own displacement over the last frame, which the temporal warp uses
-            odometry = torch.where(
-                valid[:, None], -batch.prev_to_cur[:, :2, 3] / dt[:, None], torch.zeros_like(dt)[:, None]
+            odometry = (
+                torch.where(
+                    valid[:, None], -batch.prev_to_cur[:, :2, 3] / dt[:, None], torch.zeros_like(dt)[:, None]
+                )
+                if cfg.ego_odometry
+                else None
             )
             motion = self.motion(
                 posterior.feature,
@@ -216,7 +220,7 @@ class BeyondSightModel(nn.Module):
                 ego_feature,
                 state,
                 self.anchor_encoder,
-                ego_velocity=odometry if cfg.ego_odometry else None,
+                ego_velocity=odometry,
             )
             ego_feature = motion["ego_feature"]
         new_state = cache_instances(

@@ -187,7 +187,7 @@ def hand_over_track_ids(
     slot gets -1 (it gets a new id if it is ever confident again). Pairs are mutual nearest
     neighbours, so every id stays unique. Why: an undertrained decoder often lets a fresh query
     take over an observed actor from the slot that carried it, and every such frame was an ID switch
-    (docs/model.md "Track id handover"). Inference only: training never sees these ids.
+    (docs/model.md "Departure 6: track id handover"). Inference only: training never sees these ids.
     ``xy (B, N, 2)`` centres, ``confidence (B, N)``, ``label (B, N)``, ``radius (C,)`` metres."""
     fresh_xy, prop_xy = xy[:, k:], xy[:, :k]
     lost = (confidence[:, :k] < threshold) & (track_ids[:, :k] >= 0)  # (B, K)
@@ -195,15 +195,15 @@ def hand_over_track_ids(
     dist = torch.cdist(fresh_xy, prop_xy)  # (B, N-K, K)
     ok = new[:, :, None] & lost[:, None, :] & (dist < radius[label[:, k:]][:, :, None])
     dist = torch.where(ok, dist, torch.full_like(dist, float("inf")))
-    best_prop = dist.argmin(dim=2)  # (B, N-K) nearest lost slot of each fresh slot
-    best_fresh = dist.argmin(dim=1)  # (B, K) nearest fresh slot of each lost slot
+    near_prop, best_prop = dist.min(dim=2)  # (B, N-K) nearest lost slot of each fresh slot
+    near_fresh, best_fresh = dist.min(dim=1)  # (B, K) nearest fresh slot of each lost slot
     fresh_idx = torch.arange(fresh_xy.shape[1], device=xy.device)[None]
-    mutual = torch.isfinite(dist.min(dim=2).values) & (best_fresh.gather(1, best_prop) == fresh_idx)
+    mutual = torch.isfinite(near_prop) & (best_fresh.gather(1, best_prop) == fresh_idx)
     ids = track_ids.clone()
     taken = ids[:, :k].gather(1, best_prop)
     ids[:, k:] = torch.where(mutual, taken, ids[:, k:])
     prop_idx = torch.arange(k, device=xy.device)[None]
-    released = torch.isfinite(dist.min(dim=1).values) & (best_prop.gather(1, best_fresh) == prop_idx)
+    released = torch.isfinite(near_fresh) & (best_prop.gather(1, best_fresh) == prop_idx)
     ids[:, :k] = torch.where(released, torch.full_like(ids[:, :k], -1), ids[:, :k])
     return ids
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Collection
 from pathlib import Path
 
 import numpy as np
@@ -102,10 +103,11 @@ def occlusion_stats(dataroot: str | os.PathLike[str], version: str, out: str | o
     return _save(fig, out)
 
 
-def retention_curves(curves: dict[str, dict], labels: dict[str, str], out: str | os.PathLike[str]) -> Path:
+def retention_curves(curves: dict[str, dict], labels: dict[str, str], out: str | os.PathLike[str],
+                     main: Collection[str] = ()) -> Path:  # fmt: skip
     """Per model, against time since the actor was last observed: the share of hidden actors seen at
     their last sight that still have a prediction within 2 m, and the median score kept
-    (`eval.persistence_bound.retention`)."""
+    (`eval.persistence_bound.retention`). The ``main`` models are drawn solid, the others dotted."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -113,7 +115,7 @@ def retention_curves(curves: dict[str, dict], labels: dict[str, str], out: str |
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
     for name, c in curves.items():
-        style = "-" if name in ("baseline-standard", "baseline-permanence", "beyondsight") else ":"
+        style = "-" if name in main else ":"
         axes[0].plot(c["t"], c["kept"], style, marker="o", ms=3, label=labels.get(name, name))
         axes[1].plot(c["t"], c["score_ratio"], style, marker="o", ms=3, label=labels.get(name, name))
     axes[0].set_ylabel("kept (prediction within 2 m, any score)")
