@@ -39,6 +39,9 @@ def test_demo_quick_end_to_end(tmp_path: Path) -> None:
         assert "trained in this run" in page
     assert (work / "tolerance.json").exists() and (work / "figures" / "occlusion_stats.png").exists()
     assert (work / "figures" / "retention.png").exists() and "figures/retention.png" in page
+    cv = json.loads((work / "planning_reference.json").read_text())["constant-velocity"]["planning"]["all"]
+    assert cv["num_samples"] == m["planning"]["all"]["num_samples"]  # the samples the models are scored on
+    assert "Constant velocity (odometry, no model)" in page
     # a re-run resumes: nothing is simulated or trained again
     logs.clear()
     demo(work, cfg, log=logs.append)

@@ -71,10 +71,13 @@ def demo(
     work_dir: str | os.PathLike[str], cfg: DemoConfig | None = None, retrain: bool = False, log=print
 ) -> Path:
     """Run the whole chain into ``work_dir``; returns the report path."""
-    from .core.io import write_text_atomic
-    from .eval.evaluate import evaluate
+    from .core.io import write_json_atomic, write_text_atomic
+    from .eval.evaluate import evaluate, json_safe
     from .eval.export_gt import export_gt
+    from .eval.inputs import load_gt
     from .eval.persistence_bound import persistence_bounds
+    from .eval.planning import constant_velocity_plans, evaluate_planning
+    from .eval.tracking import scene_timeline
     from .permanence.extend import extend, format_stats
     from .permanence.tolerance import fit_tolerance_pairs, format_coefficients, write_tolerance
     from .permanence.validate import format_quality, tolerance_pairs, validate
@@ -169,6 +172,13 @@ def demo(
         write_text_atomic(out_dir / "persistence_bound.json", json.dumps(b, indent=1))
         bounds[name] = b
 
+    # the planner every model must beat: go on at the odometry (eval.planning.constant_velocity_plans)
+    g = load_gt(gt)
+    timeline = scene_timeline(gt, g.sample_tokens)
+    cv = evaluate_planning(g, gt, constant_velocity_plans(gt, g, timeline), timeline)
+    references = json_safe({"constant-velocity": {"planning": cv}})
+    write_json_atomic(work / "planning_reference.json", references, indent=1)
+
     occlusion_stats(data, "v1.0-sim-permanence", figs / "occlusion_stats.png")
     retention_curves(
         {n: b["retention"] for n, b in bounds.items()},
@@ -185,7 +195,7 @@ def demo(
         frames=f"0:{cfg.n_keyframes}:{max(cfg.n_keyframes // 4, 1)}",
     )
     timings["total"] = time.perf_counter() - t_all
-    report = write_report(work, perm_stats, quality, tol, metrics, sources, timings, gt, bounds)
+    report = write_report(work, perm_stats, quality, tol, metrics, sources, timings, gt, bounds, references)
     log(f"[demo] report: {report} ({timings['total'] / 60:.1f} min)")
     return report
 

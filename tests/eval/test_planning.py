@@ -147,3 +147,33 @@ def test_planning_is_skipped_without_plans() -> None:
     gt = case()
     m = evaluate(gt, {"meta": {}, "results": {t: [] for t in gt["samples"]}}, ZERO_TOL)
     assert "planning" not in m and "planning" in m["meta"]["skipped"]
+
+
+def test_constant_velocity_plans_go_on_at_the_odometry_in_the_ego_frame() -> None:
+    from beyondsight.eval.inputs import load_gt
+    from beyondsight.eval.planning import constant_velocity_plans
+    from beyondsight.eval.tracking import scene_timeline
+
+    # heading +y in the world (yaw 90 deg) at 4 m/s; listed out of time order; a second scene's
+    # only sample has no previous one and stands still
+    north = [np.cos(np.pi / 4), 0.0, 0.0, np.sin(np.pi / 4)]
+    samples = {}
+    for k in (2, 0, 1):
+        samples[f"a{k}"] = {
+            "scene": "scene-a", "timestamp": 10_000_000 + 500_000 * k, "ego_translation": [5.0, 2.0 * k, 0.0],
+            "ego_rotation": north, "ego_future": [[0.0, 0.0]] * 6, "boxes": [],
+        }  # fmt: skip
+    samples["b0"] = dict(samples["a0"], scene="scene-b")
+    gt_raw = {"meta": {}, "samples": samples}
+    g = load_gt(gt_raw)
+    plans = constant_velocity_plans(gt_raw, g, scene_timeline(gt_raw, g.sample_tokens))["plans"]
+    expected = np.array([[2.0 * k, 0.0] for k in range(1, 7)])
+    np.testing.assert_allclose(plans["a1"], expected, atol=1e-9)
+    np.testing.assert_allclose(plans["a2"], expected, atol=1e-9)
+    np.testing.assert_allclose(plans["a0"], np.zeros((6, 2)))
+    np.testing.assert_allclose(plans["b0"], np.zeros((6, 2)))
+    # the reference is a valid results file for the planning evaluation
+    gt = case()
+    cv = constant_velocity_plans(gt, load_gt(gt), scene_timeline(gt, load_gt(gt).sample_tokens))
+    p = evaluate(gt, {"meta": {}, "results": {t: [] for t in gt["samples"]}} | cv, ZERO_TOL)["planning"]
+    assert p["all"]["num_samples"] == 1 and p["all"]["L2"]["avg"] > 0  # f0 is a scene start: stands

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 
 from beyondsight.model.anchors import encode_boxes
@@ -117,6 +118,23 @@ def test_winner_takes_all_regresses_the_nearest_mode_only() -> None:
     assert lc > 0
     lc2, _ = winner_takes_all(pred, target, mask, torch.tensor([[-5.0, 5.0]]), 1.0, 1.0, CFG)
     assert lc2 < lc
+
+
+def test_winner_takes_all_cross_entropy_mode_loss() -> None:
+    """``cls_loss="ce"``: softmax cross-entropy to the nearest mode (log 2 at equal scores)."""
+    target = torch.stack([torch.linspace(1, 6, 6), torch.zeros(6)], -1)[None]
+    pred = torch.cat([target[:, None] + 10.0, target[:, None] + 0.1], dim=1)
+    mask = torch.ones(1, 6, dtype=torch.bool)
+    lc, lr = winner_takes_all(pred, target, mask, torch.zeros(1, 2), 0.5, 1.0, CFG, cls_loss="ce")
+    torch.testing.assert_close(lc, torch.tensor(0.5 * math.log(2.0)))
+    torch.testing.assert_close(lr, torch.tensor(0.2))
+    right, _ = winner_takes_all(pred, target, mask, torch.tensor([[-5.0, 5.0]]), 0.5, 1.0, CFG, cls_loss="ce")
+    torch.testing.assert_close(right, 0.5 * torch.nn.functional.softplus(torch.tensor(-10.0)))
+
+
+def test_plan_cls_loss_is_checked() -> None:
+    with pytest.raises(ValueError, match="plan_cls_loss"):
+        LossConfig(plan_cls_loss="softmax")  # type: ignore[arg-type]
 
 
 def test_planning_loss_uses_the_command_modes() -> None:

@@ -282,3 +282,26 @@ def evaluate_planning(
             "collision_all": _cumulative((p_all & ~g_all).mean(axis=0)),
         }
     return out
+
+
+def constant_velocity_plans(gt_raw: Mapping[str, Any], gt: GroundTruth, timeline: Timeline) -> dict[str, Any]:
+    """A reference planner that needs no model: results ``{"plans": {token: 6 x [x, y]}}`` that go on
+    at the ego's velocity over the last frame (its odometry: ``ego_translation`` of the previous sample
+    of the scene, in the current ego frame), standing still on a scene's first sample.
+
+    It is the "ego status alone" check of open-loop planning (Zhai et al., "AD-MLP", 2023; Li et al.,
+    "Is Ego Status All You Need", CVPR 2024): a learned planner should beat it."""
+    samples = gt_raw["samples"]
+    pos = np.array([samples[t]["ego_translation"][:2] for t in gt.sample_tokens], dtype=np.float64)
+    _, _, yaw = load_ego_future(gt_raw, gt)
+    nxt = timeline.later(1)
+    prev = np.full(len(nxt), -1)
+    prev[nxt[nxt >= 0]] = np.flatnonzero(nxt >= 0)
+    has = prev >= 0
+    dt = np.where(has, (timeline.timestamp - timeline.timestamp[prev]) * 1e-6, 1.0)
+    world = np.where(has[:, None], pos - pos[prev], 0.0) / np.maximum(dt, 1e-6)[:, None]
+    c, s = np.cos(yaw), np.sin(yaw)
+    vel = np.stack([c * world[:, 0] + s * world[:, 1], -s * world[:, 0] + c * world[:, 1]], axis=1)
+    steps = KEYFRAME_INTERVAL_S * np.arange(1, PLAN_STEPS + 1)
+    plans = vel[:, None, :] * steps[None, :, None]
+    return {"plans": {t: plans[i].tolist() for i, t in enumerate(gt.sample_tokens)}}

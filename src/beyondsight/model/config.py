@@ -87,6 +87,10 @@ class LossConfig:
     motion_cls_weight: float = 0.2
     motion_reg_weight: float = 0.2
     plan_cls_weight: float = 0.5
+    #: the plan-mode classifier's loss: "focal" (SparseDrive: sigmoid focal on the winner mode) or
+    #: "ce" (softmax cross-entropy over the command's modes). With batch 2 and 900 stage-2 steps the
+    #: focal loss leaves the mode scores near uniform (docs/model.md "Why L2 is 5 m").
+    plan_cls_loss: Literal["focal", "ce"] = "focal"
     plan_reg_weight: float = 1.0
     ego_status_weight: float = 1.0
     #: prior / fusion targets: what becomes of an unobservable actor that no propagated slot
@@ -95,6 +99,8 @@ class LossConfig:
     uncarried_hidden: Literal["hungarian", "ignore"] = "hungarian"
 
     def __post_init__(self) -> None:
+        if self.plan_cls_loss not in ("focal", "ce"):
+            raise ValueError(f"plan_cls_loss must be 'focal' or 'ce', not {self.plan_cls_loss!r}")
         if self.uncarried_hidden not in ("hungarian", "ignore"):
             raise ValueError(
                 f"uncarried_hidden must be 'hungarian' or 'ignore', not {self.uncarried_hidden!r}"

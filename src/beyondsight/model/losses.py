@@ -300,10 +300,12 @@ def winner_takes_all(
     cls_weight: float,
     reg_weight: float,
     cfg: LossConfig,
+    cls_loss: str = "focal",
 ) -> tuple[Tensor, Tensor]:
     """WTA over modes: ``pred (A, M, T, 2)``, ``target (A, T, 2)``, ``mask (A, T)``, ``scores (A, M)``.
 
-    Returns (focal mode loss, L1 loss of the winner), each averaged over the A trajectories.
+    Returns (mode loss: sigmoid focal, or softmax cross-entropy with ``cls_loss="ce"``; L1 loss of
+    the winner), each averaged over the A trajectories.
     """
     if len(pred) == 0:
         zero = pred.sum() * 0.0 + scores.sum() * 0.0
@@ -312,8 +314,11 @@ def winner_takes_all(
     dist = (pred - target[:, None]).norm(dim=-1)  # (A, M, T)
     mean = (dist * m[:, None]).sum(-1) / m.sum(-1, keepdim=True).clamp_min(1)
     best = mean.argmin(dim=1)
-    onehot = F.one_hot(best, pred.shape[1]).to(scores.dtype)
-    loss_cls = sigmoid_focal(scores, onehot, cfg.focal_alpha, cfg.focal_gamma) / len(pred)
+    if cls_loss == "ce":
+        loss_cls = F.cross_entropy(scores, best)
+    else:
+        onehot = F.one_hot(best, pred.shape[1]).to(scores.dtype)
+        loss_cls = sigmoid_focal(scores, onehot, cfg.focal_alpha, cfg.focal_gamma) / len(pred)
     win = pred[torch.arange(len(pred)), best]
     loss_reg = ((win - target).abs() * m[..., None]).sum() / m.sum().clamp_min(1)
     return cls_weight * loss_cls, reg_weight * loss_reg
@@ -360,7 +365,14 @@ def planning_loss(
     mask = ego_future_mask.to(torch.bool)
     ok = mask.any(dim=-1)
     lc, lr = winner_takes_all(
-        pred[ok], ego_future[ok], mask[ok], scores[ok], cfg.plan_cls_weight, cfg.plan_reg_weight, cfg
+        pred[ok],
+        ego_future[ok],
+        mask[ok],
+        scores[ok],
+        cfg.plan_cls_weight,
+        cfg.plan_reg_weight,
+        cfg,
+        cls_loss=cfg.plan_cls_loss,
     )
     status = cfg.ego_status_weight * (ego_status - ego_status_gt).abs().mean()
     return {"plan_cls": lc, "plan_reg": lr, "ego_status": status}

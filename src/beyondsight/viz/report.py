@@ -28,6 +28,7 @@ NAMES = {
     "ablation-prior-fusion": "+ Posterior fusion",
     "ablation-prior-fusion-unobs": "+ Unobs. supervision",
     "beyondsight": "BeyondSight",
+    "constant-velocity": "Constant velocity (odometry, no model)",
 }
 
 
@@ -56,9 +57,9 @@ def _get(d: dict, *keys, default=None):
     return d
 
 
-def _planning(metrics: dict[str, dict]) -> str:
+def _planning(metrics: dict[str, dict], references: dict[str, dict] | None = None) -> str:
     rows = []
-    for name, m in metrics.items():
+    for name, m in (metrics | (references or {})).items():
         p = _get(m, "planning", "all", default={})
         l2 = p.get("L2", {})
         co, ca = p.get("collision_obs", {}), p.get("collision_all", {})
@@ -66,7 +67,8 @@ def _planning(metrics: dict[str, dict]) -> str:
                     + [_pct(co.get(k)) for k in ("1s", "2s", "3s", "avg")] + [_pct(ca.get("avg"))])  # fmt: skip
     return _table("Open-loop planning (val)", ["Method", "L2 1s", "L2 2s", "L2 3s", "L2 avg", "CR 1s %",
                   "CR 2s %", "CR 3s %", "CR avg %", "CR avg % (all GT)"], rows,
-                  "CR: collisions against observable GT (published protocol); last column: against all GT incl. unobservable actors.")  # fmt: skip
+                  "CR: collisions against observable GT (published protocol); last column: against all GT incl. unobservable actors."
+                  + (" Constant velocity: no model, the ego goes on at its odometry (an ego-status-only check)." if references else ""))  # fmt: skip
 
 
 def _perception(metrics: dict[str, dict]) -> str:
@@ -283,8 +285,10 @@ def qualitative(work: Path, gt: dict, out: Path) -> tuple[Path, bool] | None:
 
 
 def write_report(work: Path, stats: dict, quality: dict, tol: dict, metrics: dict[str, dict], sources: dict[str, str],
-                 timings: dict[str, float], gt: dict, bounds: dict[str, dict] | None = None) -> Path:  # fmt: skip
-    """Write ``WORK/report.html`` (atomically); figures are PNGs beside it."""
+                 timings: dict[str, float], gt: dict, bounds: dict[str, dict] | None = None,
+                 references: dict[str, dict] | None = None) -> Path:  # fmt: skip
+    """Write ``WORK/report.html`` (atomically); figures are PNGs beside it. ``references``: planners
+    that are no model (planning metrics only), as extra rows of the planning table."""
     figs = work / "figures"
     qual = qualitative(work, gt, figs / "qualitative.png")
     qual_caption = (
@@ -309,7 +313,7 @@ def write_report(work: Path, stats: dict, quality: dict, tol: dict, metrics: dic
     body = (
         "<h1>BeyondSight demo report</h1>"
         f"<p>Models: <ul>{src}</ul></p><p class='note'>Timings: {html.escape(tim)}</p>"
-        + _planning(metrics) + _perception(metrics) + _observability(metrics) + _ablation(metrics) + (_bound(bounds) if bounds else "") + _occlusion(metrics)
+        + _planning(metrics, references) + _perception(metrics) + _observability(metrics) + _ablation(metrics) + (_bound(bounds) if bounds else "") + _occlusion(metrics)
         + _quality(quality) + _coefficients(tol) + _stats(stats) + "".join(img)
     )  # fmt: skip
     style = ("body{font-family:sans-serif;max-width:1200px;margin:2em auto;color:#222}table{border-collapse:collapse;margin:.5em 0}"
