@@ -32,7 +32,14 @@ MODELS = (
     ("beyondsight", "beyondsight", "v1.0-sim-permanence"),
 )
 CHECKPOINTS = Path(__file__).resolve().parents[2] / "checkpoints"
-DEMO_OVERRIDES = {"ffn_ratio": 2, "num_motion_blocks": 1}
+#: the planner's two settings are sim-small's defaults too; they are named here so that the committed
+#: checkpoints say what they were trained with whatever a later preset holds
+DEMO_OVERRIDES = {
+    "ffn_ratio": 2,
+    "num_motion_blocks": 1,
+    "ego_odometry": True,
+    "loss": {"plan_cls_loss": "ce"},
+}
 
 
 def _train_job(args: tuple) -> str:

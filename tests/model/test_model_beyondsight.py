@@ -159,6 +159,10 @@ def test_config_rejects_inconsistent_switches_and_unknown_fields() -> None:
     with pytest.raises(ValueError, match="track_handover needs decode_nms_radius"):
         preset("nuscenes-r50", track_handover=True)
     assert preset("sim-small").track_handover and not preset("nuscenes-r50").track_handover
+    # the simulator's planner uses the odometry and the softmax mode loss; nuScenes keeps SparseDrive's
+    sim, nus = preset("sim-small"), preset("nuscenes-r50")
+    assert sim.ego_odometry and sim.loss.plan_cls_loss == "ce"
+    assert not nus.ego_odometry and nus.loss.plan_cls_loss == "focal"
     assert preset("sim-small", baseline=True).is_baseline
     full = preset("nuscenes-r50")
     assert (full.num_anchors, full.num_decoder_layers, full.num_temp_instances, full.num_keypoints) == (
@@ -237,9 +241,9 @@ def test_ego_odometry_feeds_the_ego_displacement_of_prev_to_cur_to_the_planner()
         model(batch, state, stage=2)
     assert torch.equal(seen[0], torch.zeros(2, 2))  # no history yet
     torch.testing.assert_close(seen[1], torch.tensor([[2.0, 0.0], [2.0, 0.0]]))
-    # off (the default): the head keeps SparseDrive's rule, the last predicted ego status
+    # off (sim-small's default is on): the head keeps SparseDrive's rule, the last predicted ego status
     seen.clear()
-    off = build_model("sim-small", **TINY).eval()
+    off = build_model("sim-small", **TINY, ego_odometry=False).eval()
     real_off = off.motion.forward
     off.motion.forward = lambda *a, **k: seen.append(k["ego_velocity"]) or real_off(*a, **k)
     with torch.no_grad():

@@ -35,8 +35,9 @@ from beyondsight.model.nms import PHYSICAL_RADII
 #: bumped whenever a code change alters what trained weights mean (a checkpoint made before it would
 #: load but compute something else, or training now makes other weights); committed checkpoints record
 #: it. 2: residual existence logits; 4: hidden actors stay with the slot that carried them;
-#: 5: ... through drift (a carried assignment is recorded whatever the distance).
-MODEL_REVISION = 5
+#: 5: ... through drift (a carried assignment is recorded whatever the distance); 6: sim-small plans
+#: from the ego odometry with a softmax plan-mode loss.
+MODEL_REVISION = 6
 
 
 @dataclass(frozen=True)
@@ -142,6 +143,7 @@ class ModelConfig:
     #: the ego anchor's velocity is the ego's odometry over the last frame (from ``prev_to_cur``, which
     #: the temporal warp already uses) instead of the last predicted ego status: a LiDAR sweep
     #: motion-compensated by the ego poses shows no ego speed, so the planner otherwise cannot know it.
+    #: On in sim-small.
     ego_odometry: bool = False
     # --- BeyondSight decoders (kept lightweight: < 5 % parameters in nuscenes-r50) ---
     prior_layers: int = 1
@@ -223,8 +225,16 @@ SWITCHES: tuple[str, ...] = ("temporal_prior", "posterior_fusion", "unobs_superv
 
 def _sim_small() -> dict[str, Any]:
     # circle NMS: a few CPU epochs leave duplicate queries on an actor (model/nms.py)
-    # and the fresh query that takes an actor over continues its track id (instance_bank.py)
-    return {"name": "sim-small", "decode_nms_radius": PHYSICAL_RADII, "track_handover": True}
+    # and the fresh query that takes an actor over continues its track id (instance_bank.py);
+    # a motion-compensated sweep holds no ego speed, so the planner gets the odometry, and a short
+    # stage 2 learns the plan mode from a softmax loss (docs/model.md "Why L2 is 5 m")
+    return {
+        "name": "sim-small",
+        "decode_nms_radius": PHYSICAL_RADII,
+        "track_handover": True,
+        "ego_odometry": True,
+        "loss": LossConfig(plan_cls_loss="ce"),
+    }
 
 
 def _nuscenes_r50() -> dict[str, Any]:
