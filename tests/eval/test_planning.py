@@ -174,6 +174,7 @@ def test_constant_velocity_plans_go_on_at_the_odometry_in_the_ego_frame() -> Non
     np.testing.assert_allclose(plans["b0"], np.zeros((6, 2)))
     # the reference is a valid results file for the planning evaluation
     gt = case()
-    cv = constant_velocity_plans(gt, load_gt(gt), scene_timeline(gt, load_gt(gt).sample_tokens))
+    g = load_gt(gt)
+    cv = constant_velocity_plans(gt, g, scene_timeline(gt, g.sample_tokens))
     p = evaluate(gt, {"meta": {}, "results": {t: [] for t in gt["samples"]}} | cv, ZERO_TOL)["planning"]
     assert p["all"]["num_samples"] == 1 and p["all"]["L2"]["avg"] > 0  # f0 is a scene start: stands
