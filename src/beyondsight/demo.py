@@ -81,10 +81,8 @@ def demo(
     from .core.io import write_json_atomic, write_text_atomic
     from .eval.evaluate import evaluate, json_safe
     from .eval.export_gt import export_gt
-    from .eval.inputs import load_gt
     from .eval.persistence_bound import persistence_bounds
-    from .eval.planning import constant_velocity_plans, evaluate_planning
-    from .eval.tracking import scene_timeline
+    from .eval.planning import evaluate_constant_velocity
     from .permanence.extend import extend, format_stats
     from .permanence.tolerance import fit_tolerance_pairs, format_coefficients, write_tolerance
     from .permanence.validate import format_quality, tolerance_pairs, validate
@@ -180,10 +178,7 @@ def demo(
         bounds[name] = b
 
     # the planner every model must beat: go on at the odometry (eval.planning.constant_velocity_plans)
-    g = load_gt(gt)
-    timeline = scene_timeline(gt, g.sample_tokens)
-    cv = evaluate_planning(g, gt, constant_velocity_plans(gt, g, timeline), timeline)
-    references = json_safe({"constant-velocity": {"planning": cv}})
+    references = json_safe({"constant-velocity": {"planning": evaluate_constant_velocity(gt)}})
     write_json_atomic(work / "planning_reference.json", references, indent=1)
 
     occlusion_stats(data, "v1.0-sim-permanence", figs / "occlusion_stats.png")

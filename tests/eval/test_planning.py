@@ -151,7 +151,7 @@ def test_planning_is_skipped_without_plans() -> None:
 
 def test_constant_velocity_plans_go_on_at_the_odometry_in_the_ego_frame() -> None:
     from beyondsight.eval.inputs import load_gt
-    from beyondsight.eval.planning import constant_velocity_plans
+    from beyondsight.eval.planning import constant_velocity_plans, evaluate_constant_velocity
     from beyondsight.eval.tracking import scene_timeline
 
     # heading +y in the world (yaw 90 deg) at 4 m/s; listed out of time order; a second scene's
@@ -178,3 +178,4 @@ def test_constant_velocity_plans_go_on_at_the_odometry_in_the_ego_frame() -> Non
     cv = constant_velocity_plans(gt, g, scene_timeline(gt, g.sample_tokens))
     p = evaluate(gt, {"meta": {}, "results": {t: [] for t in gt["samples"]}} | cv, ZERO_TOL)["planning"]
     assert p["all"]["num_samples"] == 1 and p["all"]["L2"]["avg"] > 0  # f0 is a scene start: stands
+    assert evaluate_constant_velocity(gt) == p

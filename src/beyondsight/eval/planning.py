@@ -49,9 +49,9 @@ import shapely
 from beyondsight.core.classes import DETECTION_NAMES, TOLERANCE_GROUP
 from beyondsight.core.constants import EGO_HEIGHT, EGO_LENGTH, EGO_WIDTH, KEYFRAME_INTERVAL_S
 from beyondsight.core.geometry import box_corners_bev, quaternion_to_yaw
-from beyondsight.eval.inputs import EvalInputError, GroundTruth
+from beyondsight.eval.inputs import EvalInputError, GroundTruth, load_gt
 from beyondsight.eval.motion import gt_futures
-from beyondsight.eval.tracking import Timeline
+from beyondsight.eval.tracking import Timeline, scene_timeline
 
 NDArrayFloat = npt.NDArray[np.float64]
 NDArrayInt = npt.NDArray[np.int64]
@@ -291,8 +291,7 @@ def constant_velocity_plans(gt_raw: Mapping[str, Any], gt: GroundTruth, timeline
 
     It is the "ego status alone" check of open-loop planning (Zhai et al., "AD-MLP", 2023; Li et al.,
     "Is Ego Status All You Need", CVPR 2024): a learned planner should beat it."""
-    samples = gt_raw["samples"]
-    pos = np.array([samples[t]["ego_translation"][:2] for t in gt.sample_tokens], dtype=np.float64)
+    pos = gt.ego_translation[:, :2]
     _, _, yaw = load_ego_future(gt_raw, gt)
     nxt = timeline.later(1)
     prev = np.full(len(nxt), -1)
@@ -305,3 +304,10 @@ def constant_velocity_plans(gt_raw: Mapping[str, Any], gt: GroundTruth, timeline
     steps = KEYFRAME_INTERVAL_S * np.arange(1, PLAN_STEPS + 1)
     plans = vel[:, None, :] * steps[None, :, None]
     return {"plans": {t: plans[i].tolist() for i, t in enumerate(gt.sample_tokens)}}
+
+
+def evaluate_constant_velocity(gt_raw: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
+    """`evaluate_planning` (subset "all") of `constant_velocity_plans` on a loaded gt.json."""
+    gt = load_gt(gt_raw)
+    timeline = scene_timeline(gt_raw, gt.sample_tokens)
+    return evaluate_planning(gt, gt_raw, constant_velocity_plans(gt_raw, gt, timeline), timeline)
