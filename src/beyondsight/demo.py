@@ -50,6 +50,45 @@ def _train_job(args: tuple) -> str:
     return str(train(data, version, out_dir, tc))
 
 
+def _score_job(args: tuple) -> tuple[dict, dict, dict[str, float]]:
+    """Predict (unless its results exist), evaluate and bound one model; returns its metrics, its
+    persistence bounds and the seconds each step took. Runs in a worker process: every step is
+    single-threaded (`predict` sets one torch thread; the devkit's tracking accumulation is pure
+    Python), so models are scored side by side."""
+    from .core.io import write_text_atomic
+    from .eval.evaluate import evaluate
+    from .eval.persistence_bound import persistence_bounds
+    from .train.predict import predict, write_results
+
+    name, out_dir, data, gt, tol = args
+    out_dir = Path(out_dir)
+    timings: dict[str, float] = {}
+    res_path = out_dir / "results.json"
+    if not res_path.exists():
+        t0 = time.perf_counter()
+        write_results(predict(out_dir / "model.pt", data, "v1.0-sim-permanence", "val"), res_path)
+        timings[f"predict {name}"] = time.perf_counter() - t0
+    results = json.loads(res_path.read_text())
+    t0 = time.perf_counter()
+    metrics = evaluate(gt, results, tolerance=tol)
+    timings[f"evaluate {name}"] = time.perf_counter() - t0
+    write_text_atomic(out_dir / "metrics.json", json.dumps(metrics, indent=1))
+    t0 = time.perf_counter()
+    bounds = persistence_bounds(gt, results, tol)
+    timings[f"persistence bound {name}"] = time.perf_counter() - t0
+    write_text_atomic(out_dir / "persistence_bound.json", json.dumps(bounds, indent=1))
+    return metrics, bounds, timings
+
+
+def _run_pool(fn, jobs: list, workers: int) -> list:
+    """``fn`` over ``jobs`` in ``workers`` spawned processes (a clean torch runtime each), in order;
+    inline when one worker or one job."""
+    if workers > 1 and len(jobs) > 1:
+        with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=get_context("spawn")) as pool:
+            return list(pool.map(fn, jobs))
+    return [fn(j) for j in jobs]
+
+
 @dataclass(frozen=True)
 class DemoConfig:
     """Sizes of one demo run (the default, ``quick`` and the tiny CI configuration)."""
@@ -78,17 +117,15 @@ def demo(
     work_dir: str | os.PathLike[str], cfg: DemoConfig | None = None, retrain: bool = False, log=print
 ) -> Path:
     """Run the whole chain into ``work_dir``; returns the report path."""
-    from .core.io import write_json_atomic, write_text_atomic
-    from .eval.evaluate import evaluate, json_safe
+    from .core.io import write_json_atomic
+    from .eval.evaluate import json_safe
     from .eval.export_gt import export_gt
-    from .eval.persistence_bound import persistence_bounds
     from .eval.planning import evaluate_constant_velocity
     from .permanence.extend import extend, format_stats
     from .permanence.tolerance import fit_tolerance_pairs, format_coefficients, write_tolerance
     from .permanence.validate import format_quality, tolerance_pairs, validate
     from .sim.simulate import SimConfig, simulate
     from .train.loop import TrainConfig
-    from .train.predict import predict, write_results
     from .viz.report import NAMES, write_report
     from .viz.scene import plot_scene
     from .viz.stats import error_growth, occlusion_stats, retention_curves
@@ -148,34 +185,20 @@ def demo(
             jobs.append((str(data), version, str(out_dir), tc))
             sources[name] = "trained in this run"
     if jobs:
-
-        def run_jobs():
-            if cfg.parallel > 1 and len(jobs) > 1:
-                with ProcessPoolExecutor(
-                    min(cfg.parallel, len(jobs)), mp_context=get_context("spawn")
-                ) as pool:
-                    return list(pool.map(_train_job, jobs))
-            return [_train_job(j) for j in jobs]
-
-        timed(f"train {len(jobs)} models", run_jobs)
+        timed(f"train {len(jobs)} models", lambda: _run_pool(_train_job, jobs, cfg.parallel))
+    # scoring is single-threaded per model: one model per core
+    score_jobs = [(name, str(work / name), str(data), gt, tol) for name, _, _ in runs]
+    scored = timed(
+        f"score {len(runs)} models",
+        lambda: _run_pool(_score_job, score_jobs, min(cfg.parallel, os.cpu_count() or 1)),
+    )
     metrics: dict[str, dict] = {}
     bounds: dict[str, dict] = {}
-    for name, _ablation, _version in runs:
-        out_dir = work / name
-        res_path = out_dir / "results.json"
-        if not res_path.exists():
-            res = timed(
-                f"predict {name}",
-                lambda out_dir=out_dir: predict(out_dir / "model.pt", data, "v1.0-sim-permanence", "val"),
-            )
-            write_results(res, res_path)
-        results = json.loads(res_path.read_text())
-        m = timed(f"evaluate {name}", lambda results=results: evaluate(gt, results, tolerance=tol))
-        write_text_atomic(out_dir / "metrics.json", json.dumps(m, indent=1))
-        metrics[name] = m
-        b = timed(f"persistence bound {name}", lambda results=results: persistence_bounds(gt, results, tol))
-        write_text_atomic(out_dir / "persistence_bound.json", json.dumps(b, indent=1))
-        bounds[name] = b
+    for (name, _, _), (m, b, t) in zip(runs, scored, strict=True):
+        metrics[name], bounds[name] = m, b
+        for step, seconds in t.items():
+            timings[step] = seconds
+            log(f"[demo] {step}: {seconds:.1f} s")
 
     # the planner every model must beat: go on at the odometry (eval.planning.constant_velocity_plans)
     references = json_safe({"constant-velocity": {"planning": evaluate_constant_velocity(gt)}})

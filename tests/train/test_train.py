@@ -142,3 +142,21 @@ def test_loss_overrides_reach_the_model_and_survive_the_checkpoint(data: Path, t
     )
     model, _ = load_model(train(data, "v1.0-sim-permanence", tmp_path / "o", cfg))
     assert model.cfg.loss.uncarried_hidden == "ignore"
+
+
+@pytest.mark.parametrize(
+    "field, value, message",
+    [("stage2_epochs", 0.0, "stage2_epochs must be positive, got 0.0"),
+     ("lr_stage1", -1e-4, "lr_stage1 must be positive"),
+     ("max_steps", 0, "max_steps must be at least 1, got 0"),
+     ("batch_size", 0, "batch_size must be at least 1")],
+)  # fmt: skip
+def test_a_schedule_that_would_not_train_is_refused(
+    tmp_path: Path, field: str, value: float, message: str
+) -> None:
+    from beyondsight.core.errors import BeyondSightError
+
+    cfg = TrainConfig(**{field: value})
+    with pytest.raises(BeyondSightError, match=message):
+        train(tmp_path / "no-data", "v1.0-sim", tmp_path / "w", cfg)
+    assert not (tmp_path / "w").exists()  # refused before anything is written

@@ -197,6 +197,17 @@ def _save(path: Path, payload: dict) -> None:
     os.replace(tmp, path)
 
 
+def _check_schedule(cfg: TrainConfig) -> None:
+    """A non-positive epoch count or step cap would otherwise train one step without saying so."""
+    for name in ("stage1_epochs", "stage2_epochs", "lr_stage1", "lr_stage2"):
+        if not getattr(cfg, name) > 0:
+            raise BeyondSightError(f"train config: {name} must be positive, got {getattr(cfg, name)}")
+    for name in ("batch_size", "max_steps", "checkpoint_every"):
+        value = getattr(cfg, name)
+        if value is not None and value < 1:
+            raise BeyondSightError(f"train config: {name} must be at least 1, got {value}")
+
+
 def train(
     dataroot: str | os.PathLike[str],
     version: str,
@@ -213,6 +224,7 @@ def train(
     say = log or (lambda *_: None)
     if cfg.ablation not in ABLATIONS:
         raise BeyondSightError(f"unknown ablation {cfg.ablation!r} (choose from {', '.join(ABLATIONS)})")
+    _check_schedule(cfg)
     work = Path(work_dir)
     work.mkdir(parents=True, exist_ok=True)
     dist = _init_distributed()
