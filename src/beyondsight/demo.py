@@ -97,7 +97,7 @@ class DemoConfig:
     n_keyframes: int = 40
     seed: int = 0
     stage1_epochs: float = 8.0
-    stage2_epochs: float = 1.5
+    stage2_epochs: float = 3.0
     max_steps: int | None = None
     batch_size: int = 2
     #: further rows of the paper's ablation table (permanence annotations); the default demo takes
