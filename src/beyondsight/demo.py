@@ -105,7 +105,8 @@ class DemoConfig:
     ablations: tuple[str, ...] = ("prior", "prior-fusion", "prior-fusion-unobs")
     #: sim-small with a narrower FFN and one motion block: 4.2 M parameters, an 8.4 MB fp16 checkpoint
     model_overrides: dict = field(default_factory=lambda: dict(DEMO_OVERRIDES))
-    #: trainings run side by side (one thread each; the machine has 2 cores)
+    #: trainings run side by side (one thread each; the machine has 2 cores); models are scored
+    #: side by side too, at most one per core
     parallel: int = 3
 
     @classmethod
