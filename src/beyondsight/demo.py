@@ -50,6 +50,14 @@ def _train_job(args: tuple) -> str:
     return str(train(data, version, out_dir, tc))
 
 
+def _timed(timings: dict[str, float], name: str, fn):
+    """``fn()``, with the seconds it took recorded as ``timings[name]``."""
+    t0 = time.perf_counter()
+    out = fn()
+    timings[name] = time.perf_counter() - t0
+    return out
+
+
 def _score_job(args: tuple) -> tuple[dict, dict, dict[str, float]]:
     """Predict (unless its results exist), evaluate and bound one model; returns its metrics, its
     persistence bounds and the seconds each step took. Runs in a worker process: every step is
@@ -65,17 +73,16 @@ def _score_job(args: tuple) -> tuple[dict, dict, dict[str, float]]:
     timings: dict[str, float] = {}
     res_path = out_dir / "results.json"
     if not res_path.exists():
-        t0 = time.perf_counter()
-        write_results(predict(out_dir / "model.pt", data, "v1.0-sim-permanence", "val"), res_path)
-        timings[f"predict {name}"] = time.perf_counter() - t0
+        res = _timed(
+            timings,
+            f"predict {name}",
+            lambda: predict(out_dir / "model.pt", data, "v1.0-sim-permanence", "val"),
+        )
+        write_results(res, res_path)
     results = json.loads(res_path.read_text())
-    t0 = time.perf_counter()
-    metrics = evaluate(gt, results, tolerance=tol)
-    timings[f"evaluate {name}"] = time.perf_counter() - t0
+    metrics = _timed(timings, f"evaluate {name}", lambda: evaluate(gt, results, tolerance=tol))
     write_text_atomic(out_dir / "metrics.json", json.dumps(metrics, indent=1))
-    t0 = time.perf_counter()
-    bounds = persistence_bounds(gt, results, tol)
-    timings[f"persistence bound {name}"] = time.perf_counter() - t0
+    bounds = _timed(timings, f"persistence bound {name}", lambda: persistence_bounds(gt, results, tol))
     write_text_atomic(out_dir / "persistence_bound.json", json.dumps(bounds, indent=1))
     return metrics, bounds, timings
 
@@ -139,9 +146,7 @@ def demo(
     t_all = time.perf_counter()
 
     def timed(name, fn):
-        t0 = time.perf_counter()
-        out = fn()
-        timings[name] = time.perf_counter() - t0
+        out = _timed(timings, name, fn)
         log(f"[demo] {name}: {timings[name]:.1f} s")
         return out
 
