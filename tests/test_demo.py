@@ -5,11 +5,14 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
+import pytest
+
 from beyondsight.demo import DemoConfig, demo
 from train_overrides import TINY
 
 
-def test_demo_quick_end_to_end(tmp_path: Path) -> None:
+def test_demo_quick_end_to_end(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     logs: list[str] = []
     cfg = DemoConfig(
         scenes=3,
@@ -46,14 +49,46 @@ def test_demo_quick_end_to_end(tmp_path: Path) -> None:
     logs.clear()
     demo(work, cfg, log=logs.append)
     assert not any(line.startswith(("[demo] simulate", "[demo] train")) for line in logs)
+    assert "[demo] export-gt ..." in logs  # each stage is announced as it starts
+
+    # the same data in a new work dir, with training priced at hours: the demo stops and says why
+    import shutil
+
+    import beyondsight.demo as demo_module
+    from beyondsight.demo import DemoError
+
+    shutil.copytree(work / "data", tmp_path / "w2" / "data")
+    monkeypatch.setattr(demo_module, "TRAIN_S_PER_STEP", 3600.0)
+    logs.clear()
+    with pytest.raises(DemoError, match="--allow-training"):
+        demo(tmp_path / "w2", cfg, log=logs.append)
+    assert any("no committed checkpoint" in line or "does not fit" in line for line in logs)
+    assert not (tmp_path / "w2" / "beyondsight" / "model.pt").exists()
+
+
+def _annotations(n: int, seed: int = 0) -> list[dict]:
+    rng = np.random.default_rng(seed)
+    return [
+        {
+            "token": f"a{i:04d}",
+            "sample_token": f"s{i // 10}",
+            "translation": [float(v) for v in rng.uniform(-900, 900, 3)],
+            "rotation": [float(v) for v in rng.normal(size=4)],
+            "num_lidar_pts": int(rng.integers(0, 50)),
+            "unobs_duration": float(rng.choice([0.0, 0.5, 1.5])),
+        }
+        for i in range(n)
+    ]
 
 
 def test_committed_checkpoint_only_for_its_annotations_and_model_revision(tmp_path: Path) -> None:
-    from beyondsight.demo import _matches, checkpoint_meta
+    from beyondsight.demo import _file_fingerprint, _file_sha1, checkpoint_fit, checkpoint_meta
 
     data = tmp_path / "data"
     (data / "v").mkdir(parents=True)
-    (data / "v" / "sample_annotation.json").write_text("[]")
+    table = data / "v" / "sample_annotation.json"
+    anns = _annotations(3000)
+    table.write_text(json.dumps(anns))
     ckpt = tmp_path / "c" / "model.pt"
     ckpt.parent.mkdir()
     cfg = DemoConfig()
@@ -61,12 +96,68 @@ def test_committed_checkpoint_only_for_its_annotations_and_model_revision(tmp_pa
                 "max_steps": cfg.max_steps, "model_overrides": dict(cfg.model_overrides)}  # fmt: skip
     meta = checkpoint_meta(cfg, data, "v", schedule)
     (ckpt.parent / "meta.json").write_text(json.dumps(meta))
-    assert _matches(ckpt, cfg, data, "v")
-    assert not _matches(ckpt, DemoConfig(scenes=8), data, "v")
-    assert not _matches(ckpt, DemoConfig(stage1_epochs=3.0), data, "v")  # another schedule
-    assert not _matches(ckpt, DemoConfig(model_overrides={}), data, "v")
+
+    def fit() -> tuple[bool, str]:
+        _file_sha1.cache_clear()
+        _file_fingerprint.cache_clear()
+        f = checkpoint_fit(ckpt, cfg, data, "v")
+        return f.ok, f.reason
+
+    assert fit() == (True, f"the annotations it was made for (SHA-1 {meta['annotations_sha1'][:12]})")
+    assert not checkpoint_fit(ckpt, DemoConfig(scenes=8), data, "v").ok
+    assert not checkpoint_fit(ckpt, DemoConfig(stage1_epochs=3.0), data, "v").ok  # another schedule
+    assert not checkpoint_fit(ckpt, DemoConfig(model_overrides={}), data, "v").ok
     (ckpt.parent / "meta.json").write_text(json.dumps(meta | {"model_revision": 1}))
-    assert not _matches(ckpt, cfg, data, "v")  # trained with older model code
+    ok, reason = fit()
+    assert not ok and reason.startswith("model code revision 1")  # trained with older model code
     (ckpt.parent / "meta.json").write_text(json.dumps(meta))
-    (data / "v" / "sample_annotation.json").write_text("[{}]")
-    assert not _matches(ckpt, cfg, data, "v")  # the labels changed since
+
+    # another CPU: the same data but for the last bits of some floats (as vectorised libm / BLAS
+    # paths differ by CPU): the bytes differ, the checkpoint still serves, and says so
+    rng = np.random.default_rng(1)
+    noisy = json.loads(json.dumps(anns))
+    for r in noisy[::7]:
+        r["translation"] = [
+            float(np.nextafter(v, v + rng.choice([-1, 1]) * np.inf)) for v in r["translation"]
+        ]
+        r["rotation"][0] += 3e-13
+    table.write_text(json.dumps(noisy))
+    ok, reason = fit()
+    assert ok and "equal up to 1e-06 per float" in reason and meta["annotations_sha1"][:12] in reason
+
+    # other data: one coordinate moved by 5 mm, one point count changed, one record fewer
+    for change in ("move", "count", "drop"):
+        other = json.loads(json.dumps(anns))
+        if change == "move":
+            other[1234]["translation"][1] += 0.005
+        elif change == "count":
+            other[17]["num_lidar_pts"] += 1
+        else:
+            other.pop()
+        table.write_text(json.dumps(other))
+        ok, reason = fit()
+        assert not ok and reason.startswith("other annotations"), change
+    # a checkpoint from before fingerprints: only its exact bytes
+    (ckpt.parent / "meta.json").write_text(
+        json.dumps({k: v for k, v in meta.items() if k != "annotations_fingerprint"})
+    )
+    table.write_text(json.dumps(noisy))
+    assert not fit()[0]
+    table.write_text(json.dumps(anns))
+    assert fit()[0]
+
+
+def test_demo_refuses_hours_of_training_unless_asked(tmp_path: Path) -> None:
+    from beyondsight.demo import DemoError, training_estimate
+
+    data = tmp_path / "data"
+    (data / "v1.0-sim").mkdir(parents=True)
+    (data / "v1.0-sim" / "splits.json").write_text(json.dumps({"train": [f"sc{i}" for i in range(30)]}))
+    (data / "v1.0-sim" / "scene.json").write_text(
+        json.dumps([{"name": f"sc{i}", "nbr_samples": 40} for i in range(40)])
+    )
+    steps, seconds = training_estimate(data, "v1.0-sim", DemoConfig(), 6)
+    # 30 scenes x 40 keyframes / batch 2 = 600 steps an epoch; 8 + 3 epochs; six models two at a time
+    assert steps == 6600 and seconds == pytest.approx(6600 * 0.8 * 3)
+    assert training_estimate(data, "v1.0-sim", DemoConfig(max_steps=60), 1) == (120, pytest.approx(96.0))
+    assert issubclass(DemoError, ValueError)

@@ -9,7 +9,7 @@ import time
 from collections.abc import Sequence
 
 from .core.errors import BeyondSightError
-from .eval.cli import add_eval_commands
+from .eval_cli import add_eval_commands
 
 
 def _add_simulate(sub: argparse._SubParsersAction) -> None:
@@ -122,7 +122,9 @@ def _run_validate(args: argparse.Namespace) -> None:
 
 
 def _add_fit_tolerance(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("fit-tolerance", help="fit the adaptive matching tolerance (90 % quantile regression)")
+    p = sub.add_parser(
+        "fit-tolerance", help="fit the adaptive matching tolerance (90 %% quantile regression)"
+    )
     p.add_argument("--dataroot", required=True)
     p.add_argument("--version", required=True)
     p.add_argument("--out", required=True, help="tolerance.json to write")
@@ -240,6 +242,11 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
         "--retrain", action="store_true", help="train the models even if checkpoints are committed"
     )
     p.add_argument(
+        "--allow-training",
+        action="store_true",
+        help="train the models that have no fitting committed checkpoint even when that takes over 30 min",
+    )
+    p.add_argument(
         "--ablations",
         default=None,
         help="comma-separated ablation rows besides the three models ('' for none; default: "
@@ -256,7 +263,7 @@ def _run_demo(args: argparse.Namespace) -> None:
     cfg = DemoConfig.quick() if args.quick else DemoConfig()
     if args.ablations is not None:
         cfg = replace(cfg, ablations=tuple(a for a in args.ablations.split(",") if a))
-    demo(args.work_dir, cfg, retrain=args.retrain)
+    demo(args.work_dir, cfg, retrain=args.retrain, allow_training=args.allow_training)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -26,6 +26,8 @@ from functools import lru_cache
 from multiprocessing import get_context
 from pathlib import Path
 
+from .core.errors import BeyondSightError
+
 MODELS = (
     ("baseline-standard", "baseline", "v1.0-sim"),
     ("baseline-permanence", "baseline", "v1.0-sim-permanence"),
@@ -47,7 +49,7 @@ def _train_job(args: tuple) -> str:
     from .train.loop import train
 
     data, version, out_dir, tc = args
-    return str(train(data, version, out_dir, tc))
+    return str(train(data, version, out_dir, tc, progress=True))
 
 
 def _timed(timings: dict[str, float], name: str, fn):
@@ -76,7 +78,7 @@ def _score_job(args: tuple) -> tuple[dict, dict, dict[str, float]]:
         res = _timed(
             timings,
             f"predict {name}",
-            lambda: predict(out_dir / "model.pt", data, "v1.0-sim-permanence", "val"),
+            lambda: predict(out_dir / "model.pt", data, "v1.0-sim-permanence", "val", progress=True),
         )
         write_results(res, res_path)
     results = json.loads(res_path.read_text())
@@ -121,10 +123,39 @@ class DemoConfig:
         return cls(scenes=8, n_keyframes=20, stage1_epochs=1.0, stage2_epochs=0.5, max_steps=60, ablations=())
 
 
+class DemoError(BeyondSightError):
+    """The demo would do something the user has not asked for (hours of training)."""
+
+
+#: measured cost of one sim-small training step of batch 2 on one CPU core, two trainings side by
+#: side (benchmarks/README.md "Training cost": 0.58-0.94 s/step over the committed rows' runs)
+TRAIN_S_PER_STEP = 0.8
+#: longer than this, the demo trains only when asked (``--allow-training`` or ``--retrain``)
+MAX_UNASKED_TRAINING_S = 30 * 60
+
+
+def training_estimate(data: Path, version: str, cfg: DemoConfig, n_jobs: int) -> tuple[int, float]:
+    """(steps per model, wall seconds for ``n_jobs`` models) of the demo's schedule on this data,
+    from `TRAIN_S_PER_STEP` and the trainings that run side by side."""
+    splits = json.loads((data / "v1.0-sim" / "splits.json").read_text())
+    scenes = {r["name"]: r["nbr_samples"] for r in json.loads((data / version / "scene.json").read_text())}
+    frames = sum(scenes.get(n, cfg.n_keyframes) for n in splits.get("train", []))
+    per_epoch = max(1, -(-frames // max(cfg.batch_size, 1)))
+    stages = [max(1, round(e * per_epoch)) for e in (cfg.stage1_epochs, cfg.stage2_epochs)]
+    steps = sum(stages if cfg.max_steps is None else [min(n, cfg.max_steps) for n in stages])
+    side = max(1, min(cfg.parallel, os.cpu_count() or 1, n_jobs))
+    return steps, steps * TRAIN_S_PER_STEP * -(-n_jobs // side)
+
+
 def demo(
-    work_dir: str | os.PathLike[str], cfg: DemoConfig | None = None, retrain: bool = False, log=print
+    work_dir: str | os.PathLike[str],
+    cfg: DemoConfig | None = None,
+    retrain: bool = False,
+    log=print,
+    allow_training: bool = False,
 ) -> Path:
-    """Run the whole chain into ``work_dir``; returns the report path."""
+    """Run the whole chain into ``work_dir``; returns the report path. Training that would take
+    longer than `MAX_UNASKED_TRAINING_S` raises `DemoError` unless ``retrain`` or ``allow_training``."""
     from .core.io import write_json_atomic
     from .eval.evaluate import json_safe
     from .eval.export_gt import export_gt
@@ -146,6 +177,7 @@ def demo(
     t_all = time.perf_counter()
 
     def timed(name, fn):
+        log(f"[demo] {name} ...")
         out = _timed(timings, name, fn)
         log(f"[demo] {name}: {timings[name]:.1f} s")
         return out
@@ -154,10 +186,12 @@ def demo(
         sim_cfg = replace(SimConfig(), n_keyframes=cfg.n_keyframes)
         timed(
             "simulate",
-            lambda: simulate(data, scenes=cfg.scenes, seed=cfg.seed, config=sim_cfg, overwrite=True),
+            lambda: simulate(
+                data, scenes=cfg.scenes, seed=cfg.seed, config=sim_cfg, overwrite=True, progress=True
+            ),
         )
     if not (data / "v1.0-sim-permanence" / "stats.json").exists():
-        timed("extend", lambda: extend(data, "v1.0-sim"))
+        timed("extend", lambda: extend(data, "v1.0-sim", progress=True))
     perm_stats = json.loads((data / "v1.0-sim-permanence" / "stats.json").read_text())
     log(format_stats(perm_stats))
     quality = timed("validate", lambda: validate(data, "v1.0-sim"))
@@ -173,24 +207,55 @@ def demo(
 
     runs = list(MODELS) + [(f"ablation-{a}", a, "v1.0-sim-permanence") for a in cfg.ablations]
     sources: dict[str, str] = {}
-    jobs = []
+    jobs, plan = [], []
     for name, ablation, version in runs:
         out_dir = work / name
         ckpt = out_dir / "model.pt"
         committed = CHECKPOINTS / name / "model.pt"
+        fit = None
+        if not ckpt.exists() and not retrain and committed.exists():
+            fit = checkpoint_fit(committed, cfg, data, version)
         if ckpt.exists():
-            sources[name] = "trained earlier in this work dir"
-        elif committed.exists() and not retrain and _matches(committed, cfg, data, version):
+            sources[name] = (out_dir / "source.txt").read_text().strip() if (out_dir / "source.txt").exists() else (
+                "trained earlier in this work dir")  # fmt: skip
+        elif fit is not None and fit.ok:
             out_dir.mkdir(parents=True, exist_ok=True)
             shutil.copy(committed, ckpt)
-            sources[name] = f"committed checkpoint {committed.relative_to(CHECKPOINTS.parent)}"
+            sources[name] = (
+                f"committed checkpoint {committed.relative_to(CHECKPOINTS.parent)}, for {fit.reason}"
+            )
+            (out_dir / "source.txt").write_text(sources[name] + "\n")
+            log(f"[demo] {name}: {sources[name]}")
         else:
+            why = (
+                "--retrain"
+                if retrain
+                else (
+                    "no committed checkpoint"
+                    if fit is None
+                    else f"the committed checkpoint does not fit: {fit.reason}"
+                )
+            )
             tc = TrainConfig(ablation=ablation, stage1_epochs=cfg.stage1_epochs, stage2_epochs=cfg.stage2_epochs,
                              max_steps=cfg.max_steps, batch_size=cfg.batch_size, seed=cfg.seed,
                              model_overrides=dict(cfg.model_overrides))  # fmt: skip
             jobs.append((str(data), version, str(out_dir), tc))
-            sources[name] = "trained in this run"
+            plan.append((name, why))
+            sources[name] = f"trained in this run ({why})"
     if jobs:
+        steps, seconds = training_estimate(data, version, cfg, len(jobs))
+        lines = [f"[demo] will train {len(jobs)} model(s), {steps:,} steps each: about {seconds / 60:.0f} min "
+                 f"at {TRAIN_S_PER_STEP} s/step, {min(cfg.parallel, os.cpu_count() or 1, len(jobs))} side by side"]  # fmt: skip
+        lines += [f"[demo]   {name}: {why}" for name, why in plan]
+        for line in lines:
+            log(line)
+        if seconds > MAX_UNASKED_TRAINING_S and not (retrain or allow_training):
+            raise DemoError(
+                f"training would take about {seconds / 60:.0f} min ({'; '.join(f'{n}: {w}' for n, w in plan)}); "
+                "rerun with --allow-training to train, or --retrain to retrain every model"
+            )
+        for _, _, out_dir, _ in jobs:
+            Path(out_dir, "source.txt").unlink(missing_ok=True)
         timed(f"train {len(jobs)} models", lambda: _run_pool(_train_job, jobs, cfg.parallel))
     # scoring is single-threaded per model: one model per core
     score_jobs = [(name, str(work / name), str(data), gt, tol) for name, _, _ in runs]
@@ -226,7 +291,13 @@ def demo(
         frames=f"0:{cfg.n_keyframes}:{max(cfg.n_keyframes // 4, 1)}",
     )
     timings["total"] = time.perf_counter() - t_all
-    report = write_report(work, perm_stats, quality, tol, metrics, sources, timings, gt, bounds, references)
+    n_val = len(json.loads((data / "v1.0-sim" / "splits.json").read_text()).get("val", []))
+    data_note = (f"the embedded simulator, one seed ({cfg.seed}), {cfg.scenes} scenes of {cfg.n_keyframes} keyframes at "
+                 f"2 Hz, one 32-beam LiDAR sweep per keyframe (radar: point counts only), no cameras; val: {n_val} scenes, "
+                 f"{len(gt['samples'])} samples; LiDAR sim-small models trained on 2 CPU cores")  # fmt: skip
+    report = write_report(
+        work, perm_stats, quality, tol, metrics, sources, timings, gt, bounds, references, data_note
+    )
     log(f"[demo] report: {report} ({timings['total'] / 60:.1f} min)")
     return report
 
@@ -248,8 +319,24 @@ def _file_sha1(path: str, size: int, mtime_ns: int) -> str:
     return h.hexdigest()
 
 
+def annotations_fingerprint(data: str | os.PathLike[str], version: str) -> dict:
+    """`nuscenes.fingerprint` of a version's ``sample_annotation.json`` (cached per file version)."""
+    path = Path(data) / version / "sample_annotation.json"
+    st = path.stat()
+    return _file_fingerprint(str(path.resolve()), st.st_size, st.st_mtime_ns)
+
+
+@lru_cache(maxsize=8)
+def _file_fingerprint(path: str, size: int, mtime_ns: int) -> dict:
+    from .nuscenes.fingerprint import fingerprint_file
+
+    return fingerprint_file(path)
+
+
 def checkpoint_meta(cfg: DemoConfig, data: str | os.PathLike[str], version: str, train_config: dict) -> dict:
-    """What `_matches` checks before the demo uses a committed checkpoint."""
+    """What `checkpoint_fit` checks before the demo uses a committed checkpoint: the data's key (what
+    defines it: simulator seed, scenes, keyframes, version; and its annotations' fingerprint), the
+    model code and the training config."""
     from .model.config import MODEL_REVISION
 
     return {
@@ -259,30 +346,31 @@ def checkpoint_meta(cfg: DemoConfig, data: str | os.PathLike[str], version: str,
         "model_revision": MODEL_REVISION,
         "version": version,
         "annotations_sha1": annotations_sha1(data, version),
+        "annotations_fingerprint": annotations_fingerprint(data, version),
         "train_config": train_config,
     }
 
 
-def export_demo_checkpoint(name: str, data: str | os.PathLike[str], trained: str | os.PathLike[str]) -> Path:
-    """Commit-ready copy of a demo model trained by `beyondsight train` (fp16, with `checkpoint_meta`)."""
-    from .train.loop import export_checkpoint
+@dataclass(frozen=True)
+class CheckpointFit:
+    """Whether a committed checkpoint serves the demo's data, code and schedule, and why (one line)."""
 
-    version = {n: v for n, _, v in MODELS}.get(name, "v1.0-sim-permanence")
-    train_config = json.loads((Path(trained).parent / "train_config.json").read_text())
-    meta = checkpoint_meta(DemoConfig(), data, version, train_config)
-    return export_checkpoint(trained, CHECKPOINTS / name / "model.pt", meta)
+    ok: bool
+    reason: str
 
 
-def _matches(checkpoint: Path, cfg: DemoConfig, data: Path, version: str) -> bool:
-    """A committed checkpoint is used only for the data it was trained on (seed, scene count and the
-    very annotations), for the model code it was trained with (`MODEL_REVISION`) and for the
+def checkpoint_fit(checkpoint: Path, cfg: DemoConfig, data: Path, version: str) -> CheckpointFit:
+    """A committed checkpoint is used only for the data it was trained on (seed, scene count,
+    keyframes and the annotations: byte for byte, or equal up to float noise between CPUs by
+    `nuscenes.fingerprint`), for the model code it was trained with (`MODEL_REVISION`) and for the
     demo's training schedule and model overrides."""
     from .model.config import MODEL_REVISION
+    from .nuscenes.fingerprint import ATOL, mismatch
 
-    meta = checkpoint.with_name("meta.json")
-    if not meta.exists():
-        return False
-    m = json.loads(meta.read_text())
+    meta_path = checkpoint.with_name("meta.json")
+    if not meta_path.exists():
+        return CheckpointFit(False, f"no {meta_path.name} beside it")
+    m = json.loads(meta_path.read_text())
     tc = m.get("train_config", {})
     schedule = (
         cfg.stage1_epochs,
@@ -294,11 +382,41 @@ def _matches(checkpoint: Path, cfg: DemoConfig, data: Path, version: str) -> boo
     trained = tuple(
         tc.get(k) for k in ("stage1_epochs", "stage2_epochs", "batch_size", "max_steps", "model_overrides")
     )
-    return (
-        trained == schedule
-        and m.get("scenes") == cfg.scenes
-        and m.get("seed") == cfg.seed
-        and m.get("n_keyframes") == cfg.n_keyframes
-        and m.get("model_revision") == MODEL_REVISION
-        and m.get("annotations_sha1") == annotations_sha1(data, version)
+    if trained != schedule:
+        return CheckpointFit(False, "trained with another schedule or model overrides")
+    for key in ("scenes", "seed", "n_keyframes"):
+        if m.get(key) != getattr(cfg, key):
+            return CheckpointFit(False, f"made for {key} = {m.get(key)}, the demo has {getattr(cfg, key)}")
+    if m.get("model_revision") != MODEL_REVISION:
+        return CheckpointFit(False, f"model code revision {m.get('model_revision')}, now {MODEL_REVISION}")
+    sha = annotations_sha1(data, version)
+    if m.get("annotations_sha1") == sha:
+        return CheckpointFit(True, f"the annotations it was made for (SHA-1 {sha[:12]})")
+    reference = m.get("annotations_fingerprint")
+    if reference is None:
+        return CheckpointFit(
+            False, f"other annotations (SHA-1 {sha[:12]}, made for {str(m.get('annotations_sha1'))[:12]})"
+        )
+    why = mismatch(annotations_fingerprint(data, version), reference)
+    if why is not None:
+        return CheckpointFit(False, f"other annotations: {why}")
+    return CheckpointFit(
+        True,
+        f"annotations equal up to {ATOL:g} per float to those it was made for (SHA-1 "
+        f"{str(m.get('annotations_sha1'))[:12]}; here {sha[:12]}: float noise between CPUs)",
     )
+
+
+def _matches(checkpoint: Path, cfg: DemoConfig, data: Path, version: str) -> bool:
+    """`checkpoint_fit` as a yes / no."""
+    return checkpoint_fit(checkpoint, cfg, data, version).ok
+
+
+def export_demo_checkpoint(name: str, data: str | os.PathLike[str], trained: str | os.PathLike[str]) -> Path:
+    """Commit-ready copy of a demo model trained by `beyondsight train` (fp16, with `checkpoint_meta`)."""
+    from .train.loop import export_checkpoint
+
+    version = {n: v for n, _, v in MODELS}.get(name, "v1.0-sim-permanence")
+    train_config = json.loads((Path(trained).parent / "train_config.json").read_text())
+    meta = checkpoint_meta(DemoConfig(), data, version, train_config)
+    return export_checkpoint(trained, CHECKPOINTS / name / "model.pt", meta)

@@ -350,35 +350,113 @@ def test_prediction_on_an_ignored_box_is_neither_tp_nor_fp() -> None:
     assert (all_["num_gt"], all_["num_tp"], all_["num_fp"]) == (2, 2, 0)
 
 
-def test_ignore_matching_is_one_to_one() -> None:
+def test_ignore_rule_any_drops_every_prediction_near_an_ignored_box() -> None:
+    # two predictions on one observed actor (obs: on the unobservable one); the paper's rule drops
+    # both, the one-to-one rule lets the second one be a false positive
     g = [_box(10, 0), _unobs(20, 0)]
     gt, res = _split({"a": (g, [_pred(20, 0, 0.9), _pred(20.1, 0, 0.8)])})
-    obs = evaluate_detection(gt, res)["obs"]["label_counts"]["car"]
-    assert (obs["num_tp"], obs["num_fp"], obs["num_ignored"]) == (0, 1, 1)
+    paper = evaluate_detection(gt, res)["obs"]["label_counts"]["car"]
+    assert (paper["num_tp"], paper["num_fp"], paper["num_ignored"]) == (0, 0, 2)
+    strict = evaluate_detection(gt, res, ignore_rule="one-to-one")["obs"]["label_counts"]["car"]
+    assert (strict["num_tp"], strict["num_fp"], strict["num_ignored"]) == (0, 1, 1)
+
+
+def test_second_prediction_on_an_observed_actor_in_unobs() -> None:
+    # unobs: one hidden car found at score 0.8; an observed car has two predictions, 0.95 and 0.9.
+    # "any": both are dropped, so the list is [TP]: precision 1 at recall 1, AP = 0.9 / 0.9 = 1.
+    # "one-to-one": the 0.9 one is a FP ranked first: prec = (0, 1/2) at rec = (0, 1), so the
+    # interpolated precision is 0.5 r and AP = mean_{r=0.11..1}(max(0.5 r - 0.1, 0)) / 0.9
+    # = (0.5 * 48.4 - 0.1 * 80) / 90 / 0.9 = 0.2 (r = 0.21 .. 1.00 contribute: sum r = 48.4).
+    g = [_box(10, 0), _unobs(20, 0)]
+    p = [_pred(10, 0, 0.95), _pred(10.05, 0, 0.9), _pred(20, 0, 0.8)]
+    gt, res = _split({"a": (g, p)})
+    paper = evaluate_detection(gt, res, subsets=("unobs",))["unobs"]
+    strict = evaluate_detection(gt, res, subsets=("unobs",), ignore_rule="one-to-one")["unobs"]
+    pc, sc = paper["label_counts"]["car"], strict["label_counts"]["car"]
+    assert (pc["num_tp"], pc["num_fp"], pc["num_ignored"]) == (1, 0, 2)
+    assert (sc["num_tp"], sc["num_fp"], sc["num_ignored"]) == (1, 1, 1)
+    for th in THS:
+        assert paper["label_aps"]["car"][th] == pytest.approx(1.0)
+        assert strict["label_aps"]["car"][th] == pytest.approx(0.2)
+
+
+def test_one_ignore_box_absorbs_two_predictions_within_the_fixed_threshold() -> None:
+    # obs: the hidden box at x = 20 absorbs predictions at 0.3 m and 0.8 m under "any" at the
+    # thresholds they are within (0.3 m: all four; 0.8 m: 1, 2, 4 m); at 0.5 m the second one is
+    # a FP. Under "one-to-one" the second is a FP at every threshold.
+    g = [_box(10, 0), _unobs(20, 0)]
+    gt, res = _split({"a": (g, [_pred(10, 0, 0.7), _pred(20.3, 0, 0.9), _pred(20.8, 0, 0.85)])})
+    paper = evaluate_detection(gt, res, subsets=("obs",))["obs"]
+    strict = evaluate_detection(gt, res, subsets=("obs",), ignore_rule="one-to-one")["obs"]
+    pc, sc = paper["label_counts"]["car"], strict["label_counts"]["car"]  # counts at 2 m
+    assert (pc["num_tp"], pc["num_fp"], pc["num_ignored"]) == (1, 0, 2)
+    assert (sc["num_tp"], sc["num_fp"], sc["num_ignored"]) == (1, 1, 1)
+    # at 0.5 m "any" has one FP (score 0.85) before the TP: AP 0.2 as in the case above
+    assert paper["label_aps"]["car"]["0.5"] == pytest.approx(0.2)
+    for th in ("1.0", "2.0", "4.0"):
+        assert paper["label_aps"]["car"][th] == pytest.approx(1.0)
+        assert strict["label_aps"]["car"][th] == pytest.approx(0.2)
+
+
+def test_the_nearest_free_box_decides_not_a_farther_one_with_more_tolerance() -> None:
+    # unobs, d_th = 1 m. Box A (hidden 0.5 s, standing: tol = 0.0568 * 0.5 = 0.0284 m) at 1.5 m
+    # from the prediction; box B (hidden 2 s at 5 m/s: tol = 2.0756 m) at 2.5 m. "any": A is the
+    # nearest and 1.5 >= 1.0284, so no TP (and no I box is near): a FP. "one-to-one" tries B too:
+    # 2.5 < 3.0756, a TP. At d_th = 2 m A is within 2.0284 m: a TP under both rules.
+    g = [_unobs(11.5, 0, t=0.5), _unobs(7.5, 0, t=2.0, v=5.0)]
+    gt, res = _split({"a": (g, [_pred(10, 0, 0.9)])})
+    paper = evaluate_detection(gt, res, subsets=("unobs",))["unobs"]["label_aps"]["car"]
+    strict = evaluate_detection(gt, res, subsets=("unobs",), ignore_rule="one-to-one")["unobs"]
+    strict_aps = strict["label_aps"]["car"]
+    # one TP of two boxes: recall 0.5 at precision 1, AP = mean over r = 0.11..1 of (r <= 0.5) * 0.9
+    # / 0.9 = 40 / 90
+    assert paper["1.0"] == 0.0 and strict_aps["1.0"] == pytest.approx(40 / 90)
+    assert paper["2.0"] == pytest.approx(40 / 90) and strict_aps["2.0"] == pytest.approx(40 / 90)
 
 
 def test_tolerance_matches_only_when_on() -> None:
     # vehicle: tol = 0.0568 t + 0.1962 v t + 0.2133 a t^2 = 2.0756 m for t = 2, v = 5, a = 0
     g = [_unobs(20, 0, t=2.0, v=5.0)]
     gt, res = _split({"a": (g, [_pred(22.5, 0, 0.9)])})
-    on = evaluate_detection(gt, res, subsets=("unobs", "all"))
-    off = evaluate_detection(gt, res, tolerance=ZERO_TOL, subsets=("unobs", "all"))
-    for s in ("unobs", "all"):
-        assert on[s]["label_counts"]["car"]["num_tp"] == 1
-        assert off[s]["label_counts"]["car"]["num_tp"] == 0
-        assert on[s]["label_aps"]["car"]["0.5"] > 0.99
-        assert off[s]["label_aps"]["car"]["2.0"] == 0.0
-        assert off[s]["label_aps"]["car"]["4.0"] > 0.99
-        assert on[s]["label_tp_errors"]["car"]["trans_err"] == pytest.approx(2.5)
+    for rule, subsets in (("any", ("unobs",)), ("one-to-one", ("unobs", "all"))):
+        on = evaluate_detection(gt, res, subsets=subsets, ignore_rule=rule)
+        off = evaluate_detection(gt, res, tolerance=ZERO_TOL, subsets=subsets, ignore_rule=rule)
+        for s in subsets:
+            assert on[s]["label_counts"]["car"]["num_tp"] == 1
+            assert off[s]["label_counts"]["car"]["num_tp"] == 0
+            assert on[s]["label_aps"]["car"]["0.5"] > 0.99
+            assert off[s]["label_aps"]["car"]["2.0"] == 0.0
+            assert off[s]["label_aps"]["car"]["4.0"] > 0.99
+            assert on[s]["label_tp_errors"]["car"]["trans_err"] == pytest.approx(2.5)
 
 
-def test_tolerance_applies_to_ignored_boxes_too() -> None:
+def test_all_is_the_plain_devkit_metric_without_tolerance() -> None:
+    g = [_unobs(20, 0, t=2.0, v=5.0)]
+    gt, res = _split({"a": (g, [_pred(22.5, 0, 0.9)])})
+    all_ = evaluate_detection(gt, res, subsets=("all",))["all"]
+    assert all_["label_counts"]["car"]["num_tp"] == 0
+    assert all_["label_aps"]["car"]["4.0"] > 0.99 and all_["label_aps"]["car"]["2.0"] == 0.0
+
+
+def test_tolerance_applies_to_ignored_boxes_only_one_to_one() -> None:
     g = [_box(10, 0), _unobs(20, 0, t=2.0, v=5.0)]
     gt, res = _split({"a": (g, [_pred(10, 0, 0.9), _pred(22.5, 0, 0.8)])})
-    on = evaluate_detection(gt, res, subsets=("obs",))["obs"]["label_counts"]["car"]
-    off = evaluate_detection(gt, res, tolerance=ZERO_TOL, subsets=("obs",))["obs"]["label_counts"]["car"]
+    kw = {"subsets": ("obs",), "ignore_rule": "one-to-one"}
+    on = evaluate_detection(gt, res, **kw)["obs"]["label_counts"]["car"]
+    off = evaluate_detection(gt, res, tolerance=ZERO_TOL, **kw)["obs"]["label_counts"]["car"]
     assert (on["num_tp"], on["num_fp"], on["num_ignored"]) == (1, 0, 1)
     assert (off["num_tp"], off["num_fp"], off["num_ignored"]) == (1, 1, 0)
+    # the paper's rule: I is matched within the fixed d_th, 2.5 m is beyond 2 m
+    paper = evaluate_detection(gt, res, subsets=("obs",))["obs"]["label_counts"]["car"]
+    assert (paper["num_tp"], paper["num_fp"], paper["num_ignored"]) == (1, 1, 0)
+
+
+def test_unknown_ignore_rule_is_a_one_line_error() -> None:
+    from beyondsight.eval.inputs import EvalInputError
+
+    gt, res = _split({"a": ([_box(10, 0)], [_pred(10, 0, 0.9)])})
+    with pytest.raises(EvalInputError, match="unknown ignore rule 'some'"):
+        evaluate_detection(gt, res, ignore_rule="some")
 
 
 def test_static_classes_get_no_tolerance() -> None:
@@ -413,13 +491,15 @@ def test_metrics_shape_follows_design_3_5() -> None:
 
 # --------------------------------------------------------------------------------------------------
 # obs / unobs / all with tolerance on random splits, against a literal reading of DESIGN §4 built
-# from the devkit: a brute-force loop finds the predictions matched to I (dropped), and the devkit's
-# own `accumulate` does the G matching with a distance that is infinite outside each box's threshold
-# (``dist_th = inf``: a prediction matches iff some free box is within its own threshold, and takes
-# the nearest such box).
+# from the devkit: a brute-force loop over the predictions in the devkit's order decides the G match
+# and the ignore rule ("any": the nearest free box of G, if within its threshold, else dropped near
+# any I box within d_th; "one-to-one": the nearest free box within its threshold, then the same one-
+# to-one to I), and the devkit's own `accumulate` replays those matches for AP and the TP errors.
 
 
-def _rule_reference(gt: dict, res: dict, subset: str, tolerance: dict | None) -> dict[str, Any]:
+def _rule_reference(
+    gt: dict, res: dict, subset: str, tolerance: dict | None, rule: str = "any"
+) -> dict[str, Any]:
     from nuscenes.eval.common.utils import center_distance
     from nuscenes.eval.detection.algo import accumulate, calc_ap, calc_tp
     from nuscenes.eval.detection.data_classes import DetectionMetrics
@@ -451,6 +531,8 @@ def _rule_reference(gt: dict, res: dict, subset: str, tolerance: dict | None) ->
                 else 0.0
             )
             box.observable = b["observable"]
+            if rule == "any" and (subset == "all" or box.observable):  # tolerance on G_unobs only
+                box.tol = 0.0
             lst.append(box)
         boxes.add_boxes(tok, lst)
     pred = EvalBoxes.deserialize(res["results"], DetectionBox)
@@ -468,13 +550,20 @@ def _rule_reference(gt: dict, res: dict, subset: str, tolerance: dict | None) ->
         i_set.add_boxes(tok, [b for b in boxes[tok] if in_i(b)])
 
     def nearest_free(p: Any, cands: list, taken: set, th: float) -> int | None:
+        """one-to-one: the nearest free box within its threshold; any: the nearest free box, if it is
+        within its threshold."""
         best, best_d = None, np.inf
         for j, b in enumerate(cands):
             if b.detection_name == p.detection_name and j not in taken:
                 d = center_distance(b, p)
-                if d < th + b.tol and d < best_d:
+                if (rule == "any" or d < th + b.tol) and d < best_d:
                     best, best_d = j, d
+        if best is not None and rule == "any" and not best_d < th + cands[best].tol:
+            return None
         return best
+
+    def near_any(p: Any, cands: list, th: float) -> bool:
+        return any(b.detection_name == p.detection_name and center_distance(b, p) < th for b in cands)
 
     metrics = DetectionMetrics(cfg)
     md_tp = {}
@@ -487,9 +576,14 @@ def _rule_reference(gt: dict, res: dict, subset: str, tolerance: dict | None) ->
             taken_i: dict[str, set] = {t: set() for t in boxes.sample_tokens}
             for i in order:
                 p = plist[i]
+                p.match_box = None
                 j = nearest_free(p, g_set[p.sample_token], taken_g[p.sample_token], th)
                 if j is not None:
                     taken_g[p.sample_token].add(j)
+                    p.match_box = g_set[p.sample_token][j]
+                    continue
+                if rule == "any":
+                    p.ignored = near_any(p, i_set[p.sample_token], th)
                     continue
                 j = nearest_free(p, i_set[p.sample_token], taken_i[p.sample_token], th)
                 if j is not None:
@@ -504,8 +598,17 @@ def _rule_reference(gt: dict, res: dict, subset: str, tolerance: dict | None) ->
             d = center_distance(g, p)
             return d if d < th + g.tol else np.inf
 
+        def dist_any(g: Any, p: Any) -> float:
+            # per-box thresholds with "the nearest free box decides" cannot be one devkit distance;
+            # the brute-force loop above decided, and the devkit's accumulate replays its matches
+            # (0 for the chosen pair, inf otherwise) and computes AP and TP errors as always
+            return 0.0 if p.match_box is g else np.inf
+
         for c in cfg.class_names:
-            md = accumulate(g_set, kept, c, dist, np.inf)
+            if rule == "any":
+                md = accumulate(g_set, kept, c, dist_any, 1.0)
+            else:
+                md = accumulate(g_set, kept, c, dist, np.inf)
             metrics.add_label_ap(c, th, calc_ap(md, cfg.min_recall, cfg.min_precision))
             if th == cfg.dist_th_tp:
                 md_tp[c] = md
@@ -522,9 +625,10 @@ def _rule_reference(gt: dict, res: dict, subset: str, tolerance: dict | None) ->
 @given(seed=st.integers(0, 2**31 - 1), n_samples=st.integers(1, 6), n_cls=st.integers(1, 10))
 def test_obs_unobs_all_follow_the_rule_on_random_splits(seed: int, n_samples: int, n_cls: int) -> None:
     gt, res = random_case(seed, n_samples, 12, 15, n_cls)
-    ours = evaluate_detection(gt, res, subsets=("obs", "unobs", "all"))
-    for s in ("obs", "unobs", "all"):
-        assert_equal_to_devkit(ours[s], _rule_reference(gt, res, s, None), atol=1e-9)
+    for rule in ("any", "one-to-one"):
+        ours = evaluate_detection(gt, res, subsets=("obs", "unobs", "all"), ignore_rule=rule)
+        for s in ("obs", "unobs", "all"):
+            assert_equal_to_devkit(ours[s], _rule_reference(gt, res, s, None, rule), atol=1e-9)
 
 
 def test_larger_split_with_crowded_samples_equals_devkit() -> None:
@@ -532,9 +636,16 @@ def test_larger_split_with_crowded_samples_equals_devkit() -> None:
     ours = evaluate_detection(gt, res, tolerance=ZERO_TOL, subsets=("nuscenes", "all"))
     assert_equal_to_devkit(ours["nuscenes"], devkit_metrics(gt, res), atol=0.0)
     assert_equal_to_devkit(ours["all"], devkit_metrics(gt, res, all_boxes=True), atol=0.0)
-    ours_tol = evaluate_detection(gt, res, subsets=("obs", "unobs"))
-    for s in ("obs", "unobs"):
-        assert_equal_to_devkit(ours_tol[s], _rule_reference(gt, res, s, None), atol=1e-9)
+    for rule in ("any", "one-to-one"):
+        ours_tol = evaluate_detection(gt, res, subsets=("obs", "unobs", "all"), ignore_rule=rule)
+        for s in ("obs", "unobs", "all"):
+            assert_equal_to_devkit(ours_tol[s], _rule_reference(gt, res, s, None, rule), atol=1e-9)
+    # "all" under the paper's rule is the plain devkit metric on every box
+    assert_equal_to_devkit(
+        evaluate_detection(gt, res, subsets=("all",))["all"],
+        devkit_metrics(gt, res, all_boxes=True),
+        atol=0.0,
+    )
 
 
 def test_custom_subset_specs_reuse_the_same_machinery() -> None:

@@ -237,4 +237,5 @@ def test_extend_version_round_trips_through_evaluate(tmp_path: Path) -> None:
     assert m["planning"]["all"]["L2"]["avg"] == 0
     assert m["tracking"]["all"]["amota"] == pytest.approx(1.0)
     n_unobs = sum(m["detection"]["unobs"]["label_counts"][c]["num_gt"] for c in det["label_counts"])
-    assert sum(b["num_gt"] for b in m["occlusion"].values()) == n_unobs
+    in_buckets = sum(b["num_gt"] for b in m["occlusion"].values())
+    assert 0 < in_buckets <= n_unobs  # never-observed and > 6 s hidden boxes are in no bucket

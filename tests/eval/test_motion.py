@@ -128,6 +128,24 @@ def test_unobservable_box_counts_only_in_unobs_and_is_ignored_in_obs() -> None:
     assert m["all"]["car"]["num_gt"] == 2
 
 
+def test_second_prediction_on_an_observed_car_is_ignored_in_unobs_under_the_paper_rule() -> None:
+    # unobs: the hidden car is found; the observed car has two forecasts. "any": both dropped, EPA 1;
+    # "one-to-one": the second is a FP, EPA = (1 - 0.5 * 1) / 1 = 0.5
+    seen, hidden = gt_box(5, 0), gt_box(-10, 4, observable=False)
+    preds = [pred(seen, 0.95), pred(seen, 0.9, offset=(0.3, 0.0)), pred(hidden, 0.8)]
+    gt = {
+        "meta": {},
+        "samples": {
+            "s0": {"scene": "a", "timestamp": 0, "ego_translation": [0.0, 0.0, 0.0], "boxes": [seen, hidden]}
+        },
+    }
+    res = {"meta": {}, "results": {"s0": preds}}
+    paper = evaluate(gt, res, ZERO_TOL)["motion"]["unobs"]["car"]
+    strict = evaluate(gt, res, ZERO_TOL, ignore_rule="one-to-one")["motion"]["unobs"]["car"]
+    assert (paper["num_tp"], paper["num_fp"], paper["EPA"]) == (1, 0, 1.0)
+    assert (strict["num_tp"], strict["num_fp"], strict["EPA"]) == (1, 1, 0.5)
+
+
 def test_box_without_future_has_zero_error_as_in_sparsedrive() -> None:
     b = gt_box(5, 0, future_mask=[False] * 12)
     m = run([b], [pred(b, offset=(5.0, 0.0))])["all"]["car"]

@@ -56,26 +56,41 @@ def run(boxes: list[dict[str, Any]], preds: list[dict[str, Any]]) -> dict[str, A
         max_size=40,
     )
 )
-def test_buckets_partition_the_unobservable_gt(boxes: list[tuple[bool, float]]) -> None:
+def test_buckets_hold_the_hidden_boxes_seen_before_and_hidden_up_to_6_s(
+    boxes: list[tuple[bool, float]],
+) -> None:
     obs = np.array([o for o, _ in boxes], dtype=bool)
     dur = np.array([0.0 if o else t for o, t in boxes])
     b = bucket_of(obs, dur)
-    assert ((b == -1) == obs).all()
-    assert ((b >= 0) & (b < len(BUCKETS))).sum() == (~obs).sum()
+    in_some = ~obs & (dur > 0) & (dur <= 6.0)
+    assert ((b >= 0) == in_some).all()
+    assert (b[~in_some] == -1).all()
     for i, (lo, hi) in enumerate(BUCKETS.values()):
         inside = b == i
-        assert (dur[inside] <= hi).all()
-        assert ((dur[inside] > lo) | ((i == 0) & (dur[inside] == 0))).all()
+        assert ((dur[inside] > lo) & (dur[inside] <= hi)).all()
 
 
-def test_bucket_counts_add_up_to_the_unobs_subset() -> None:
+def test_bucket_counts_and_the_boxes_in_no_bucket() -> None:
+    # durations 0 (never observed before) and 7 s (hidden longer than 6 s) are in no bucket
     rng = np.random.default_rng(0)
     xy = rng.uniform(-30, 30, (40, 2))
-    dur = rng.choice([None, 0.0, 0.5, 2.0, 2.5, 4.0, 4.5, 7.0], 40)
+    dur = rng.choice([None, 0.0, 0.5, 2.0, 2.5, 4.0, 4.5, 6.0, 7.0], 40)
     boxes = [gt_box(float(x), float(y), d) for (x, y), d in zip(xy, dur, strict=True)]
     m = run(boxes, [])
+    want = {"0-2": (0.5, 2.0), "2-4": (2.5, 4.0), "4-6": (4.5, 6.0)}
+    for name, ts in want.items():
+        assert m["occlusion"][name]["num_gt"] == sum(d in ts for d in dur if d is not None)
     n_unobs = m["detection"]["unobs"]["label_counts"]["car"]["num_gt"]
-    assert sum(m["occlusion"][b]["num_gt"] for b in BUCKETS) == n_unobs
+    n_none = sum(d in (0.0, 7.0) for d in dur if d is not None)
+    assert n_none > 0
+    assert sum(m["occlusion"][b]["num_gt"] for b in BUCKETS) == n_unobs - n_none
+
+
+def test_a_prediction_on_a_box_in_no_bucket_is_ignored() -> None:
+    boxes = [gt_box(0, 10, 1.0), gt_box(10, 0, 7.0), gt_box(-10, 0, 0.0)]
+    occ = run(boxes, [pred(0, 10), pred(10, 0), pred(-10, 0)])["occlusion"]
+    assert (occ["0-2"]["num_tp"], occ["0-2"]["num_fp"]) == (1, 0)
+    assert occ["0-2"]["FDR"] == 0.0
 
 
 def test_tpr_and_fdr_of_a_bucket() -> None:

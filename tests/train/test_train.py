@@ -65,15 +65,15 @@ def test_resume_continues_at_the_same_step_and_same_seed_same_model(data: Path, 
     cfg = TrainConfig(batch_size=2, max_steps=4, checkpoint_every=2, model_overrides=TINY, seed=3)
     a = train(data, "v1.0-sim-permanence", tmp_path / "a", cfg)
     b = train(data, "v1.0-sim-permanence", tmp_path / "b", cfg)
-    wa = torch.load(a, weights_only=False)["model"]
-    wb = torch.load(b, weights_only=False)["model"]
+    wa = torch.load(a, weights_only=True)["model"]
+    wb = torch.load(b, weights_only=True)["model"]
     assert all(torch.equal(wa[k], wb[k]) for k in wa)
     # interrupted run: stop after stage 1 step 2 (simulated by a checkpoint written at step 2)
     c_dir = tmp_path / "c"
     train(data, "v1.0-sim-permanence", c_dir, TrainConfig(**{**cfg.__dict__, "max_steps": 2}))
-    ck = torch.load(c_dir / "checkpoint.pt", weights_only=False)
+    ck = torch.load(c_dir / "checkpoint.pt", weights_only=True)
     assert ck["stage"] == 3 and ck["step"] == 0  # a finished run records that both stages are done
-    hist = torch.load(a, weights_only=False)["history"]
+    hist = torch.load(a, weights_only=True)["history"]
     assert [h["step"] for h in hist if h["stage"] == 1] == [1, 2, 3, 4]
 
 
@@ -81,16 +81,16 @@ def test_resume_from_a_mid_stage_checkpoint(data: Path, tmp_path: Path) -> None:
     cfg = TrainConfig(batch_size=2, max_steps=4, checkpoint_every=2, model_overrides=TINY, seed=1)
     work = tmp_path / "r"
     train(data, "v1.0-sim-permanence", work, cfg)
-    full = torch.load(work / "model.pt", weights_only=False)["history"]
+    full = torch.load(work / "model.pt", weights_only=True)["history"]
     # rebuild a mid-stage checkpoint: stage 1 after 2 steps
-    ck = torch.load(work / "checkpoint.pt", weights_only=False)
+    ck = torch.load(work / "checkpoint.pt", weights_only=True)
     ck.update({"stage": 1, "step": 2, "history": [h for h in full if h["stage"] == 1 and h["step"] <= 2]})
     ck.pop("optimizer", None)
     torch.save(ck, work / "checkpoint.pt")
     logs: list[str] = []
     train(data, "v1.0-sim-permanence", work, cfg, resume=True, log=logs.append)
     assert "resuming stage 1 at step 2" in logs
-    hist = torch.load(work / "model.pt", weights_only=False)["history"]
+    hist = torch.load(work / "model.pt", weights_only=True)["history"]
     assert [h["step"] for h in hist if h["stage"] == 1] == [1, 2, 3, 4]
     assert [h["step"] for h in hist if h["stage"] == 2] == [1, 2, 3, 4]
 
@@ -160,3 +160,36 @@ def test_a_schedule_that_would_not_train_is_refused(
     with pytest.raises(BeyondSightError, match=message):
         train(tmp_path / "no-data", "v1.0-sim", tmp_path / "w", cfg)
     assert not (tmp_path / "w").exists()  # refused before anything is written
+
+
+class _Payload:
+    """Unpickling this runs code: it creates the file named ``marker``."""
+
+    def __init__(self, marker: str) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+def test_a_checkpoint_that_would_run_code_is_refused(tmp_path: Path) -> None:
+    from beyondsight.cli import main
+    from beyondsight.core.errors import BeyondSightError
+    from beyondsight.train.loop import load_model, load_payload
+
+    marker = tmp_path / "pwned"
+    bad = tmp_path / "model.pt"
+    torch.save({"model": {}, "config": {}, "x": _Payload(str(marker))}, bad)
+    with pytest.raises(BeyondSightError, match="not a checkpoint that loads as plain weights"):
+        load_model(bad)
+    with pytest.raises(BeyondSightError, match=r"model\.pt"):
+        load_payload(bad)
+    assert main(["predict", "--checkpoint", str(bad), "--dataroot", str(tmp_path), "--version", "v",
+                 "--out", str(tmp_path / "r.json")]) == 2  # fmt: skip
+    assert not marker.exists()
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(BeyondSightError, match=r"junk\.pt"):
+        load_model(tmp_path / "junk.pt")
+    torch.save([1, 2], tmp_path / "list.pt")
+    with pytest.raises(BeyondSightError, match="field 'model'"):
+        load_model(tmp_path / "list.pt")

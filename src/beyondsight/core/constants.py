@@ -13,6 +13,10 @@ US_PER_S: Final[int] = 1_000_000
 DIST_THRESHOLDS: Final[tuple[float, ...]] = (0.5, 1.0, 2.0, 4.0)
 DIST_TH_TP: Final[float] = 2.0
 MAX_BOXES_PER_SAMPLE: Final[int] = 500
+#: how predictions left unmatched by the target set meet the ignore set (`eval.detection`): "any" is
+#: the paper's rule (dropped near any ignored box), "one-to-one" the stricter rule of earlier releases.
+IGNORE_RULES: Final[tuple[str, ...]] = ("any", "one-to-one")
+DEFAULT_IGNORE_RULE: Final[str] = "any"
 
 #: the ego box of the planning collision metric (VAD / SparseDrive protocol), metres.
 EGO_LENGTH: Final[float] = 4.084

@@ -5,24 +5,32 @@ The metric is nuscenes-devkit 1.2.0's (`nuscenes.eval.detection.algo.accumulate`
 ignore set I and the per-box tolerance of the paper's observability-conditioned evaluation
 (DESIGN §4):
 
-| subset   | G                         | I            | tolerance |
-|----------|---------------------------|--------------|-----------|
-| nuscenes | ``num_pts > 0`` (devkit)  | none         | none      |
-| obs      | observable                | unobservable | yes       |
-| unobs    | unobservable              | observable   | yes       |
-| all      | all                       | none         | yes       |
+| subset   | G                         | I            | tolerance                  |
+|----------|---------------------------|--------------|----------------------------|
+| nuscenes | ``num_pts > 0`` (devkit)  | none         | none                       |
+| obs      | observable                | unobservable | (observable boxes have 0)  |
+| unobs    | unobservable              | observable   | on the boxes of G          |
+| all      | all                       | none         | none (the plain devkit)    |
 
 Filtering (devkit `filter_eval_boxes`, on GT and predictions alike): a box is kept iff its BEV
 distance to the ego is below its class range, and (bicycle, motorcycle) its centre is not inside a
 bike rack of its sample. The devkit's zero-point filter is what makes G = ``num_pts > 0`` in
 `nuscenes`; it does not apply to the other subsets.
 
-Matching (`beyondsight.eval.matching`), per class and distance threshold ``d_th`` in (0.5, 1, 2, 4)
+Matching, the paper's rule (``ignore_rule="any"``, the default; Sec. 5 and the supplementary
+"Observability-Conditioned Evaluation"), per class and distance threshold ``d_th`` in (0.5, 1, 2, 4)
 m: predictions in descending score order over the whole split (score ties: the later prediction in
-the results file first, the devkit's ``sorted((score, idx))[::-1]``) are matched greedily to the
-nearest unmatched box of G in their sample within that box's threshold ``d_th + tol(box)`` (BEV
-centre distance, strict ``<``). The unmatched ones are then matched the same way, one-to-one, to I;
-those that match are dropped (neither TP nor FP); the rest are false positives.
+the results file first, the devkit's ``sorted((score, idx))[::-1]``) look at the nearest unmatched
+box of G in their sample (BEV centre distance); if it lies within *its* threshold ``d_th + tol(box)``
+(strict ``<``) the prediction is a TP and takes the box (a farther box with a larger tolerance is
+not tried). Otherwise, a prediction within the fixed ``d_th`` of **any** box of I (no tolerance, not
+one-to-one: one ignore box absorbs every prediction near it) is dropped (neither TP nor FP); the
+rest are false positives.
+
+``ignore_rule="one-to-one"`` is the stricter rule of earlier releases, kept so their numbers can be
+reproduced: G is matched to the nearest unmatched box *within its threshold*, the unmatched
+predictions are then matched one-to-one to I with the tolerance on I too (a second prediction on an
+ignored actor is a false positive), and `all` carries the tolerance.
 
 AP (devkit `accumulate` + `calc_ap`): with ``npos = |G|`` of the class, ``prec = cumTP / (cumTP +
 cumFP)``, ``rec = cumTP / npos`` over the (non-dropped) predictions in score order; precision is
@@ -60,7 +68,7 @@ import numpy as np
 import numpy.typing as npt
 
 from beyondsight.core.classes import DETECTION_NAMES
-from beyondsight.core.constants import DIST_TH_TP, DIST_THRESHOLDS
+from beyondsight.core.constants import DEFAULT_IGNORE_RULE, DIST_TH_TP, DIST_THRESHOLDS, IGNORE_RULES
 from beyondsight.eval.inputs import (
     EvalInputError,
     GroundTruth,
@@ -76,6 +84,15 @@ NDArrayFloat = npt.NDArray[np.float64]
 NDArrayBool = npt.NDArray[np.bool_]
 
 SUBSETS: Final[tuple[str, ...]] = ("nuscenes", "obs", "unobs", "all")
+
+
+def check_ignore_rule(ignore_rule: str) -> str:
+    """``ignore_rule`` if it is one of `IGNORE_RULES`, else a one-line `EvalInputError`."""
+    if ignore_rule not in IGNORE_RULES:
+        raise EvalInputError(f"unknown ignore rule {ignore_rule!r}; known: {', '.join(IGNORE_RULES)}")
+    return ignore_rule
+
+
 TP_METRICS: Final[tuple[str, ...]] = ("trans_err", "scale_err", "orient_err", "vel_err", "attr_err")
 #: devkit `detection_cvpr_2019`.
 MIN_RECALL: Final[float] = 0.1
@@ -107,8 +124,11 @@ def subset_specs(
     gt: GroundTruth,
     tolerance: Mapping[str, Any] | str | os.PathLike[str] | None = None,
     subsets: Sequence[str] = SUBSETS,
+    ignore_rule: str = DEFAULT_IGNORE_RULE,
 ) -> dict[str, SubsetSpec]:
-    """The standard subsets of DESIGN §4 (see the module docstring)."""
+    """The standard subsets of DESIGN §4 (see the module docstring); under ``"one-to-one"`` `all`
+    carries the tolerance, as it did in earlier releases."""
+    check_ignore_rule(ignore_rule)
     b = gt.boxes
     unknown = [s for s in subsets if s not in SUBSETS]
     if unknown:
@@ -123,7 +143,9 @@ def subset_specs(
         "nuscenes": lambda: SubsetSpec(b.num_pts != 0),
         "obs": lambda: SubsetSpec(obs, ~obs, tol),
         "unobs": lambda: SubsetSpec(~obs, obs, tol),
-        "all": lambda: SubsetSpec(np.ones(len(b), dtype=bool), None, tol),
+        "all": lambda: SubsetSpec(
+            np.ones(len(b), dtype=bool), None, tol if ignore_rule == "one-to-one" else None
+        ),
     }
     return {s: table[s]() for s in subsets}
 
@@ -133,17 +155,20 @@ def evaluate_detection(
     results: PredBoxes | Mapping[str, Any] | str | os.PathLike[str],
     tolerance: Mapping[str, Any] | str | os.PathLike[str] | None = None,
     subsets: Sequence[str] = SUBSETS,
+    ignore_rule: str = DEFAULT_IGNORE_RULE,
 ) -> dict[str, dict[str, Any]]:
     """Detection metrics per subset, in the metrics.json ``"detection"`` shape (DESIGN §3.5).
 
     ``gt`` / ``results``: paths, loaded dicts, or the arrays of `inputs.load_gt` / `load_results`;
-    ``tolerance``: see `tolerance_rule` (None: the paper's coefficients).
+    ``tolerance``: see `tolerance_rule` (None: the paper's coefficients); ``ignore_rule``: "any"
+    (the paper's) or "one-to-one" (module docstring).
     Returns ``{subset: {"mAP", "NDS", "tp_errors", "tp_scores", "mean_dist_aps", "label_aps",
     "label_tp_errors", "label_counts"}}``; label_aps keys are "0.5", "1.0", "2.0", "4.0".
     """
     g = load_gt(gt)
     p = load_results(results, g)
-    return evaluate_subsets(g, p, subset_specs(g, tolerance, subsets))
+    specs = subset_specs(g, tolerance, subsets, ignore_rule)
+    return evaluate_subsets(g, p, specs, ignore_rule)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -270,10 +295,16 @@ def _summary(
 
 
 def evaluate_subsets(
-    gt: GroundTruth, preds: PredBoxes, specs: Mapping[str, SubsetSpec]
+    gt: GroundTruth,
+    preds: PredBoxes,
+    specs: Mapping[str, SubsetSpec],
+    ignore_rule: str = DEFAULT_IGNORE_RULE,
 ) -> dict[str, dict[str, Any]]:
-    """Detection metrics for each `SubsetSpec` (matching for all subsets, classes and thresholds in
-    two vectorized passes: target sets, then ignore sets)."""
+    """Detection metrics for each `SubsetSpec` under ``ignore_rule`` (module docstring): matching
+    for all subsets, classes and thresholds in one vectorized pass over the target sets, then one
+    over the ignore sets."""
+    check_ignore_rule(ignore_rule)
+    paper = ignore_rule == "any"
     b = gt.boxes
     for name, spec in specs.items():
         for field in ("target", "ignore", "tolerance"):
@@ -300,14 +331,17 @@ def evaluate_subsets(
     tol = {
         s: None if specs[s].tolerance is None else np.asarray(specs[s].tolerance, float)[gi] for s in names
     }
+    if paper:  # the tolerance widens the threshold of the boxes of G only
+        tol = {s: None if tol[s] is None else np.where(target[s], tol[s], 0.0) for s in names}
 
-    # candidate pairs once, within the largest threshold any subset can use
+    # candidate pairs once, within the largest threshold any subset can use (under the paper's rule
+    # also the boxes nearer than such a pair: they may be the nearest free box that decides)
     radius = np.full(n_g, max(ths))
     for s in names:
         if tol[s] is not None:
             radius = np.maximum(radius, max(ths) + tol[s])
     pair_pred, pair_gt, pair_dist = candidate_pairs(
-        p_group, preds.translation[pi, :2], g_group, b.translation[gi, :2], radius
+        p_group, preds.translation[pi, :2], g_group, b.translation[gi, :2], radius, closer_too=paper
     )
 
     # devkit order: sorted((score, idx))[::-1]; one global rank is consistent within every class
@@ -318,7 +352,7 @@ def evaluate_subsets(
     n_slots = len(names) * len(ths)
 
     def match_slots(
-        pp: npt.NDArray[np.int64], pg: npt.NDArray[np.int64], pd: NDArrayFloat
+        pp: npt.NDArray[np.int64], pg: npt.NDArray[np.int64], pd: NDArrayFloat, ok: NDArrayBool | None
     ) -> npt.NDArray[np.int32]:
         """Greedy matching of slot-encoded pairs (slot * n_p + prediction, slot * n_g + box),
         compressed to the predictions that have a candidate; returns the slot-local box or -1 for
@@ -333,33 +367,40 @@ def evaluate_subsets(
         local = np.cumsum(new) - 1
         base = u % n_p
         group = (u // n_p) * n_base_groups + p_group[base]
-        m = greedy_match(rank[base], group, local, pg, pd, n_slots * n_g, presorted=True)
+        m = greedy_match(rank[base], group, local, pg, pd, n_slots * n_g, presorted=True, pair_ok=ok)
         full[u] = np.where(m >= 0, m % max(n_g, 1), -1)
         return full
 
     pair_tol = {s: None if tol[s] is None else tol[s][pair_gt] for s in names}
 
-    def admissible(s: str, k: int, gt_set: NDArrayBool) -> npt.NDArray[np.bool_]:
+    def within(s: str, k: int) -> NDArrayBool:
         t = pair_tol[s]
-        within = pair_dist < ths[k] if t is None else pair_dist < ths[k] + t
-        return gt_set[pair_gt] & within
+        return pair_dist < ths[k] if t is None else pair_dist < ths[k] + t
 
-    def slot_pairs(masks: list[tuple[int, npt.NDArray[np.bool_]]]) -> tuple[Any, Any, Any]:
+    def slot_pairs(masks: list[tuple[int, NDArrayBool]]) -> tuple[Any, Any, Any]:
+        if not masks:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
         pp = [pair_pred[m] + slot * n_p for slot, m in masks]
         pg = [pair_gt[m] + slot * n_g for slot, m in masks]
         pd = [pair_dist[m] for _, m in masks]
-        if not masks:
-            return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
         return np.concatenate(pp), np.concatenate(pg), np.concatenate(pd)
 
     # pass 1: target sets
-    masks1 = []
+    masks1, oks = [], []
     for si, s in enumerate(names):
+        t_max = 0.0 if tol[s] is None or not target[s].any() else float(tol[s][target[s]].max())
         for k in range(len(ths)):
-            masks1.append((si * len(ths) + k, admissible(s, k, target[s])))
+            slot = si * len(ths) + k
+            if paper:  # every box of G that could be nearer than an admissible one; ok = admissible
+                look = target[s][pair_gt] & (pair_dist < ths[k] + t_max)
+                masks1.append((slot, look))
+                oks.append(within(s, k)[look])
+            else:
+                masks1.append((slot, target[s][pair_gt] & within(s, k)))
     pp, pg, pd = slot_pairs(masks1)
-    match = match_slots(pp, pg, pd)
+    match = match_slots(pp, pg, pd, np.concatenate(oks) if paper and oks else None)
     # pass 2: ignore sets, for the predictions left unmatched
+    ignored = np.zeros(n_slots * n_p, dtype=bool)
     masks2 = []
     for si, s in enumerate(names):
         ign = ignore[s]
@@ -368,9 +409,14 @@ def evaluate_subsets(
         for k in range(len(ths)):
             slot = si * len(ths) + k
             free_pred = match[slot * n_p + pair_pred] < 0
-            masks2.append((slot, admissible(s, k, ign) & free_pred))
-    pp, pg, pd = slot_pairs(masks2)
-    ignored = match_slots(pp, pg, pd) >= 0
+            if paper:  # any box of I within the fixed d_th absorbs the prediction
+                near = ign[pair_gt] & (pair_dist < ths[k]) & free_pred
+                ignored[slot * n_p + pair_pred[near]] = True
+            else:
+                masks2.append((slot, ign[pair_gt] & within(s, k) & free_pred))
+    if not paper:
+        pp, pg, pd = slot_pairs(masks2)
+        ignored = match_slots(pp, pg, pd, None) >= 0
 
     class_order = [order[p_cls[order] == c] for c in range(n_classes)]
     out: dict[str, dict[str, Any]] = {}

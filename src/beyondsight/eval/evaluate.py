@@ -26,7 +26,14 @@ from typing import Any
 
 import numpy as np
 
-from beyondsight.eval.detection import SUBSETS, TP_METRICS, evaluate_subsets, subset_specs
+from beyondsight.eval.detection import (
+    DEFAULT_IGNORE_RULE,
+    SUBSETS,
+    TP_METRICS,
+    check_ignore_rule,
+    evaluate_subsets,
+    subset_specs,
+)
 from beyondsight.eval.inputs import EvalInputError, load_gt, load_results
 from beyondsight.eval.motion import MOTION_CLASSES, evaluate_motion, gt_futures, has_trajectories
 from beyondsight.eval.occlusion import BUCKETS, evaluate_occlusion
@@ -86,13 +93,16 @@ def evaluate(
     tolerance: Mapping[str, Any] | str | os.PathLike[str] | None = None,
     subset: str | None = None,
     progress: Callable[[Iterator[str]], Iterator[str]] | None = None,
+    ignore_rule: str = DEFAULT_IGNORE_RULE,
 ) -> dict[str, Any]:
     """metrics.json content from gt.json and results.json (paths or loaded dicts); see the module
     docstring. ``subset``: None or ``"high-occlusion"`` (planning also on those samples).
+    ``ignore_rule``: "any" (the paper's, default) or "one-to-one" (stricter, earlier releases).
     ``progress``: wraps the iterator of step names (e.g. ``tqdm``); None is silent.
     Bad input raises `EvalInputError` (one line)."""
     if subset is not None and subset not in EVAL_SUBSETS:
         raise EvalInputError(f"unknown subset {subset!r}; known: {', '.join(EVAL_SUBSETS)}")
+    check_ignore_rule(ignore_rule)
     gt_raw = _read(gt, "gt")
     res_raw = _read(results, "results")
     coefficients = normalize_tolerance(tolerance)
@@ -129,15 +139,17 @@ def evaluate(
         it = progress(it)
     for step in it:
         if step == "detection":
-            out["detection"] = evaluate_subsets(g, p, subset_specs(g, coefficients, SUBSETS))
+            out["detection"] = evaluate_subsets(
+                g, p, subset_specs(g, coefficients, SUBSETS, ignore_rule), ignore_rule
+            )
         elif step == "occlusion":
-            out["occlusion"] = evaluate_occlusion(g, p, res_raw, coefficients)
+            out["occlusion"] = evaluate_occlusion(g, p, res_raw, coefficients, ignore_rule)
         elif step == "tracking":
             out["tracking"] = evaluate_tracking(
                 g, p, timeline, track_ids, prediction_tracking_scores(res_raw, p)
             )
         elif step == "motion":
-            out["motion"] = evaluate_motion(g, p, gt_raw, res_raw, coefficients)
+            out["motion"] = evaluate_motion(g, p, gt_raw, res_raw, coefficients, ignore_rule=ignore_rule)
         elif step == "planning":
             subs = ("all",) if subset is None else ("all", subset)
             out["planning"] = evaluate_planning(g, gt_raw, res_raw, timeline, subs)
@@ -145,6 +157,7 @@ def evaluate(
     ordered["meta"] = {
         "skipped": skipped,
         "subset": subset,
+        "ignore_rule": ignore_rule,
         "tolerance": {k: list(v) for k, v in coefficients.items()},
         "num_samples": len(g.sample_tokens),
         "num_gt_boxes": len(g.boxes),

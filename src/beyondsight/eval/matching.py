@@ -1,12 +1,14 @@
 """Greedy confidence-ordered matching with per-box thresholds, vectorized (DESIGN §4).
 
 The rule (nuscenes-devkit `accumulate`, generalised as in the paper's observability-conditioned
-evaluation): predictions are taken in descending score order; each one is matched to the nearest
-still-unmatched target box whose BEV centre distance is below *that box's* threshold
-(``d_th + tol(box)``, strict ``<``), distance ties going to the box listed first; a prediction with
-no such box stays unmatched (it does not displace an earlier match). With one threshold for every box
-this is exactly the devkit's rule: the devkit takes the nearest free box and matches iff it is within
-``d_th``, which selects the same box whenever any free box is within ``d_th``.
+evaluation): predictions are taken in descending score order; each one looks at the nearest
+still-unmatched target box (BEV centre distance, distance ties going to the box listed first) and is
+matched to it iff the distance is below *that box's* threshold (``d_th + tol(box)``, strict ``<``);
+otherwise it stays unmatched (it does not displace an earlier match, and a farther box with a larger
+tolerance is not tried). With one threshold for every box this is exactly the devkit's rule.
+`greedy_match` takes the pairs a prediction may look at and, in ``pair_ok``, which of them are within
+the box's threshold; without ``pair_ok`` every given pair is admissible, which is the earlier
+"nearest *admissible* box" rule (kept for `ignore_rule="one-to-one"`).
 
 Vectorization. Greedy matching only interacts within an independent *group* (one class in one
 sample; for several thresholds or subsets at once, one group per (subset, threshold, class,
@@ -50,12 +52,15 @@ def candidate_pairs(
     gt_group: NDArrayInt,
     gt_xy: NDArrayFloat,
     gt_radius: NDArrayFloat | None = None,
+    closer_too: bool = False,
 ) -> tuple[NDArrayInt, NDArrayInt, NDArrayFloat]:
     """All (prediction, box) pairs of the same group with their BEV centre distance.
 
     pred_group (P,), pred_xy (P, 2), gt_group (G,), gt_xy (G, 2); if ``gt_radius`` (G,) is given only
-    pairs with ``distance < gt_radius[box]`` are kept. Returns ``(pair_pred, pair_gt, distance)``
-    sorted by (prediction, distance, box index).
+    pairs with ``distance < gt_radius[box]`` are kept, and with ``closer_too`` also every pair no
+    farther than the farthest such pair of its prediction (the boxes that could be the nearest free
+    one when a box within its radius is free). Returns ``(pair_pred, pair_gt, distance)`` sorted by
+    (prediction, distance, box index).
     """
     pred_group = np.asarray(pred_group, dtype=np.int64)
     gt_group = np.asarray(gt_group, dtype=np.int64)
@@ -71,6 +76,12 @@ def candidate_pairs(
     dist = norm2d(pred_xy[pair_pred] - gt_xy[pair_gt])
     if gt_radius is not None:
         keep = dist < gt_radius[pair_gt]
+        if closer_too and total:
+            # pairs are contiguous per prediction here (repeat of arange): one reduceat, no Python loop
+            starts = (np.cumsum(n) - n)[n > 0]
+            reach = np.full(len(pred_group), -np.inf)
+            reach[n > 0] = np.maximum.reduceat(np.where(keep, dist, -np.inf), starts)
+            keep |= dist <= reach[pair_pred]
         pair_pred, pair_gt, dist = pair_pred[keep], pair_gt[keep], dist[keep]
     o = np.lexsort((pair_gt, dist, pair_pred))
     return pair_pred[o], pair_gt[o], dist[o]
@@ -93,22 +104,26 @@ def greedy_match(
     pair_dist: NDArrayFloat,
     n_gt: int,
     presorted: bool = False,
+    pair_ok: npt.NDArray[np.bool_] | None = None,
 ) -> NDArrayInt:
-    """Greedy matching of P predictions to n_gt boxes over the admissible pairs given.
+    """Greedy matching of P predictions to n_gt boxes over the pairs given.
 
     pred_rank (P,): processing order (lower first; unique within a group), pred_group (P,): the
     independent problem of each prediction; a box may only appear in pairs of one group. The pairs
-    (M,) are the *admissible* ones (already within the box's threshold). ``presorted``: the pairs are
-    already sorted by (prediction, distance, box index). Returns (P,) the matched box or -1.
+    (M,) are those a prediction may look at; ``pair_ok`` (M,) says which are within the box's
+    threshold: a prediction takes its nearest free box iff that pair is ok (None: every pair is ok).
+    ``presorted``: the pairs are already sorted by (prediction, distance, box index). Returns (P,)
+    the matched box or -1.
     """
     pred_rank = np.asarray(pred_rank, dtype=np.int64)
     n_pred = pred_rank.shape[0]
     match = np.full(n_pred, -1, dtype=np.int64)
     if len(pair_pred) == 0:
         return match
+    ok_all = np.ones(len(pair_pred), dtype=bool) if pair_ok is None else np.asarray(pair_ok, dtype=bool)
     if not presorted:
         o = np.lexsort((pair_gt, pair_dist, pair_pred))
-        pair_pred, pair_gt = pair_pred[o], pair_gt[o]
+        pair_pred, pair_gt, ok_all = pair_pred[o], pair_gt[o], ok_all[o]
     # candidate lists: one contiguous segment of pairs per prediction
     new = np.empty(len(pair_pred), dtype=bool)
     new[0] = True
@@ -138,7 +153,7 @@ def greedy_match(
         starts, lens = seg_start[a], seg_len[a]
         if (lens == 1).all():
             g = pair_gt[starts]
-            ok = free[g]
+            ok = free[g] & ok_all[starts]
             g = g[ok]
             free[g] = False
             match[cand[a[ok]]] = g
@@ -156,6 +171,8 @@ def greedy_match(
         keep[0] = True
         np.not_equal(s[1:], s[:-1], out=keep[1:])
         hit, s = hit[keep], s[keep]
+        ok = ok_all[idx[hit]]
+        hit, s = hit[ok], s[ok]
         g = g[hit]
         free[g] = False
         match[cand[a[s]]] = g

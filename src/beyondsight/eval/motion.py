@@ -15,10 +15,12 @@ and the bike-rack rule does not apply (it only knows the names bicycle / motorcy
 also need ``detection_score >= 0.2`` and a ``trajs`` field (``(K, 12, 2)`` global positions at
 0.5 .. 6 s; predictions without one, or with K = 0 modes, take no part).
 
-Matching (`beyondsight.eval.matching`): predictions in descending score order (ties: the later one
-in the file first, as the devkit) are matched greedily to the nearest unmatched box of G of their
-sample and class group within ``2 m + tol(box)`` (BEV centre distance, strict ``<``); the rest are
-matched the same way, one-to-one, to I and dropped when they match; what is left are false positives.
+Matching (`beyondsight.eval.matching`), the detection rule of DESIGN §4 at the 2 m threshold:
+predictions in descending score order (ties: the later one in the file first, as the devkit) look at
+the nearest unmatched box of G of their sample and class group and take it when it lies within
+``2 m + tol(box)`` (BEV centre distance, strict ``<``); of the rest, those within 2 m of any box of I
+are dropped; what is left are false positives. ``ignore_rule="one-to-one"`` is the earlier, stricter
+rule (`detection`'s module docstring).
 
 Errors of a match, over the GT's valid future steps (``future_mask``) only, with ``d[k, t]`` the
 L2 distance between mode k and the GT at step t:
@@ -47,7 +49,15 @@ import numpy as np
 import numpy.typing as npt
 
 from beyondsight.core.classes import CLASS_RANGE, DETECTION_NAMES
-from beyondsight.eval.detection import MIN_RECALL, SubsetSpec, accumulate, calc_tp, subset_specs
+from beyondsight.eval.detection import (
+    DEFAULT_IGNORE_RULE,
+    MIN_RECALL,
+    SubsetSpec,
+    accumulate,
+    calc_tp,
+    check_ignore_rule,
+    subset_specs,
+)
 from beyondsight.eval.inputs import TRAJ_STEPS, BoxArrays, EvalInputError, GroundTruth, PredBoxes
 from beyondsight.eval.matching import candidate_pairs, greedy_match
 
@@ -155,19 +165,35 @@ def match_within(
     radius: NDArrayFloat,
     target: NDArrayBool,
     ignore: NDArrayBool | None,
+    ignore_rule: str = DEFAULT_IGNORE_RULE,
+    ignore_radius: float = MATCH_DIST,
 ) -> tuple[NDArrayInt, NDArrayBool]:
-    """Greedy matching to the target set, then to the ignore set (DESIGN §4).
+    """Greedy matching to the target set, then to the ignore set (DESIGN §4, ``ignore_rule`` as in
+    `detection`).
 
     rank (P,) processing order, groups (P,) / (G,) the independent problems, radius (G,) each box's
-    threshold. Returns the matched box of each prediction (-1: none) and whether it was ignored.
+    threshold (under "any" boxes of I use the fixed ``ignore_radius``). Returns the matched box of
+    each prediction (-1: none) and whether it was ignored.
     """
-    pp, pg, pd = candidate_pairs(p_group, p_xy, g_group, g_xy, radius)
+    check_ignore_rule(ignore_rule)
+    if ignore_rule == "one-to-one":
+        pp, pg, pd = candidate_pairs(p_group, p_xy, g_group, g_xy, radius)
+        sel = target[pg]
+        match = greedy_match(rank, p_group, pp[sel], pg[sel], pd[sel], len(g_xy), presorted=True)
+        ignored = np.zeros(len(rank), dtype=bool)
+        if ignore is not None:
+            sel = ignore[pg] & (match[pp] < 0)
+            ignored = greedy_match(rank, p_group, pp[sel], pg[sel], pd[sel], len(g_xy), presorted=True) >= 0
+        return match, ignored
+    radius = np.where(target, radius, ignore_radius)
+    pp, pg, pd = candidate_pairs(p_group, p_xy, g_group, g_xy, radius, closer_too=True)
     sel = target[pg]
-    match = greedy_match(rank, p_group, pp[sel], pg[sel], pd[sel], len(g_xy), presorted=True)
+    ok = pd[sel] < radius[pg[sel]]
+    match = greedy_match(rank, p_group, pp[sel], pg[sel], pd[sel], len(g_xy), presorted=True, pair_ok=ok)
     ignored = np.zeros(len(rank), dtype=bool)
     if ignore is not None:
-        sel = ignore[pg] & (match[pp] < 0)
-        ignored = greedy_match(rank, p_group, pp[sel], pg[sel], pd[sel], len(g_xy), presorted=True) >= 0
+        near = ignore[pg] & (pd < ignore_radius) & (match[pp] < 0)
+        ignored[pp[near]] = True
     return match, ignored
 
 
@@ -235,15 +261,17 @@ def evaluate_motion(
     tolerance: Mapping[str, Any] | str | os.PathLike[str] | None = None,
     subsets: Sequence[str] = MOTION_SUBSETS,
     specs: Mapping[str, SubsetSpec] | None = None,
+    ignore_rule: str = DEFAULT_IGNORE_RULE,
 ) -> dict[str, dict[str, dict[str, float | int]]]:
     """Motion metrics ``{subset: {motion class: {"minADE", "minFDE", "MR", "EPA", "num_gt",
     "num_tp", "num_fp", "num_hits"}}}`` (see the module docstring). ``specs`` overrides the subsets
     of DESIGN §4 (`detection.subset_specs`)."""
+    check_ignore_rule(ignore_rule)
     if specs is None:
         unknown = [s for s in subsets if s not in MOTION_SUBSETS]
         if unknown:
             raise ValueError(f"unknown motion subset {unknown[0]!r}; known: {', '.join(MOTION_SUBSETS)}")
-        specs = subset_specs(gt, tolerance, subsets)
+        specs = subset_specs(gt, tolerance, subsets, ignore_rule)
     b = gt.boxes
     n_samples = max(len(gt.sample_tokens), 1)
     future, valid = gt_futures(gt_raw, gt)
@@ -276,6 +304,7 @@ def evaluate_motion(
             MATCH_DIST + tol,
             target,
             ignore,
+            ignore_rule,
         )
         res: dict[str, dict[str, float | int]] = {}
         for c, cname in enumerate(MOTION_CLASSES):

@@ -1,14 +1,16 @@
 """Metrics by occlusion duration: mAP, NDS, TPR and FDR of the unobservable GT per bucket of time
 since last observed (paper, supplementary "Occlusion-Duration Analysis").
 
-Buckets. An unobservable GT box (``observable`` false) falls in bucket ``0-2`` when its
-``unobs_duration`` t <= 2 s (t = 0 included: zero-point boxes seen before any observation), ``2-4``
-when 2 < t <= 4 s and ``4-6`` when t > 4 s (the last bucket also holds the rare longer gaps), so the
-buckets partition the unobservable GT (`bucket_of`). Observable boxes are in no bucket.
+Buckets, as the paper: an unobservable GT box (``observable`` false) falls in bucket ``0-2`` when
+its time since last observation ``unobs_duration`` t is in (0, 2] s, ``2-4`` when in (2, 4] and
+``4-6`` when in (4, 6] (`bucket_of`). Hidden boxes never observed before in the scene (t = 0: the
+zero-point boxes before an actor's first observation) and those hidden for more than 6 s are in no
+bucket, and neither are observable boxes.
 
-For bucket b the evaluation is the detection evaluation (`detection.evaluate_subsets`, DESIGN §4)
-with target set G_b = the unobservable boxes of bucket b and ignore set I_b = every other GT box
-(observable or in another bucket), each box with its adaptive tolerance:
+For bucket b the evaluation is the detection evaluation (`detection.evaluate_subsets`, DESIGN §4,
+under the same ``ignore_rule``) with target set G_b = the unobservable boxes of bucket b, each with
+its adaptive tolerance, and ignore set I_b = every other GT box (observable, in another bucket or in
+none):
 
 * ``mAP``, ``NDS``: as in `detection`, over all predictions.
 * ``TPR`` (the paper's TPR_unobs, the fraction of unobservable actors the model maintains):
@@ -23,7 +25,10 @@ with target set G_b = the unobservable boxes of bucket b and ignore set I_b = ev
   dropped, not counted); NaN when there is no such prediction. FP_b counts the predictions matching
   no GT box at all, so it is (nearly) the same in every bucket; TP_b is the bucket's own.
 
-The counts behind TPR and FDR are reported too (``num_gt``, ``num_tp``, ``num_fp``).
+The counts behind TPR and FDR are reported too (``num_gt``, ``num_tp``, ``num_fp``), and
+``observability_head``: whether any prediction carries ``observability_score``. Without it every
+prediction above the score threshold counts as maintained, which is not the paper's TPR_unobs of a
+model that says what it cannot see; the report shows such rows as "no observability head".
 """
 
 from __future__ import annotations
@@ -36,7 +41,7 @@ from typing import Any, Final
 import numpy as np
 import numpy.typing as npt
 
-from beyondsight.eval.detection import SubsetSpec, evaluate_subsets
+from beyondsight.eval.detection import DEFAULT_IGNORE_RULE, SubsetSpec, evaluate_subsets
 from beyondsight.eval.inputs import EvalInputError, GroundTruth, PredBoxes
 from beyondsight.eval.motion import SCORE_THRESHOLD
 from beyondsight.eval.tolerance_rule import box_tolerance
@@ -44,19 +49,21 @@ from beyondsight.eval.tolerance_rule import box_tolerance
 NDArrayFloat = npt.NDArray[np.float64]
 NDArrayInt = npt.NDArray[np.int64]
 
-#: bucket name -> (low, high] in seconds; the first includes 0, the last is open above.
-BUCKETS: Final[dict[str, tuple[float, float]]] = {"0-2": (0.0, 2.0), "2-4": (2.0, 4.0), "4-6": (4.0, np.inf)}
+#: bucket name -> (low, high] in seconds since last observation.
+BUCKETS: Final[dict[str, tuple[float, float]]] = {"0-2": (0.0, 2.0), "2-4": (2.0, 4.0), "4-6": (4.0, 6.0)}
 #: maintained predictions: detection score at least `motion.SCORE_THRESHOLD`, observability score below this.
 OBSERVABILITY_THRESHOLD: Final[float] = 0.5
 
 
 def bucket_of(observable: npt.ArrayLike, unobs_duration: npt.ArrayLike) -> NDArrayInt:
-    """(N,) index into `BUCKETS` of each GT box, -1 for observable boxes."""
+    """(N,) index into `BUCKETS` of each GT box; -1 for boxes in no bucket (observable, never
+    observed before, or hidden longer than the last bucket)."""
     obs = np.asarray(observable, dtype=bool)
     t = np.asarray(unobs_duration, dtype=np.float64)
-    highs = np.array([hi for _, hi in BUCKETS.values()][:-1])
-    idx = np.searchsorted(highs, t, side="left")  # t <= 2 -> 0, 2 < t <= 4 -> 1, else 2
-    return np.where(obs, -1, idx).astype(np.int64)
+    highs = np.array([hi for _, hi in BUCKETS.values()])
+    idx = np.searchsorted(highs, t, side="left")  # 0 < t <= 2 -> 0, 2 < t <= 4 -> 1, 4 < t <= 6 -> 2
+    inside = ~obs & (t > 0) & (t <= highs[-1])
+    return np.where(inside, idx, -1).astype(np.int64)
 
 
 def observability_scores(results_raw: Mapping[str, Any], n: int) -> NDArrayFloat:
@@ -88,6 +95,7 @@ def evaluate_occlusion(
     preds: PredBoxes,
     results_raw: Mapping[str, Any] | None = None,
     tolerance: Mapping[str, Any] | str | os.PathLike[str] | None = None,
+    ignore_rule: str = DEFAULT_IGNORE_RULE,
 ) -> dict[str, dict[str, Any]]:
     """``{bucket: {"mAP", "NDS", "TPR", "FDR", "num_gt", "num_tp", "num_fp"}}`` (module docstring).
     ``results_raw`` supplies ``observability_score`` (None: every prediction counts as maintained)."""
@@ -95,12 +103,12 @@ def evaluate_occlusion(
     bucket = bucket_of(b.observable, b.unobs_duration)
     tol = box_tolerance(b.detection_class, b.unobs_duration, b.last_obs_speed, b.last_obs_accel, tolerance)
     specs = {name: SubsetSpec(bucket == i, bucket != i, tol) for i, name in enumerate(BUCKETS)}
-    det = evaluate_subsets(gt, preds, specs)
+    det = evaluate_subsets(gt, preds, specs, ignore_rule)
     obs_score = (
         np.full(len(preds), np.nan) if results_raw is None else observability_scores(results_raw, len(preds))
     )
     maintained = (preds.score >= SCORE_THRESHOLD) & ~(obs_score >= OBSERVABILITY_THRESHOLD)
-    counts = evaluate_subsets(gt, _select(preds, maintained), specs)
+    counts = evaluate_subsets(gt, _select(preds, maintained), specs, ignore_rule)
     out: dict[str, dict[str, Any]] = {}
     for name in BUCKETS:
         lc = counts[name]["label_counts"]
@@ -115,5 +123,6 @@ def evaluate_occlusion(
             "num_gt": n_gt,
             "num_tp": n_tp,
             "num_fp": n_fp,
+            "observability_head": bool(np.isfinite(obs_score).any()),
         }
     return out

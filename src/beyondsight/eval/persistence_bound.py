@@ -29,6 +29,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from ..core.constants import DEFAULT_IGNORE_RULE
 from .inputs import (
     EvalInputError,
     GroundTruth,
@@ -145,12 +146,15 @@ def persistence_bounds(
     results: Mapping[str, Any] | str | os.PathLike[str],
     tolerance: Mapping[str, Any] | str | os.PathLike[str] | None = None,
     radius_m: float = 2.0,
+    ignore_rule: str = DEFAULT_IGNORE_RULE,
 ) -> dict[str, Any]:
-    """mAP_unobs as submitted and under both bounds, with the per-class APs of the score-1 bound and
-    the `retention` curve: ``{"hidden", "seen", "mAP_unobs", "bound_last_sight", "bound_one",
-    "bound_one_class_aps", "retention"}``.
+    """mAP_unobs as submitted and under both bounds (all three under ``ignore_rule``), with the
+    per-class APs of the score-1 bound and the `retention` curve: ``{"hidden", "seen", "mAP_unobs",
+    "bound_last_sight", "bound_one", "bound_one_class_aps", "retention", "ignore_rule"}``.
     The GT is read and checked once for all three evaluations."""
-    from .detection import evaluate_detection
+    from .detection import check_ignore_rule, evaluate_detection
+
+    check_ignore_rule(ignore_rule)
 
     raw_gt = _read_json(gt, "gt")
     raw_res = _read_json(results, "results")
@@ -159,7 +163,9 @@ def persistence_bounds(
     last, now = _last_sight(raw_gt, g, preds, radius_m)
 
     def unobs(res: Mapping[str, Any] | PredBoxes) -> dict[str, Any]:
-        return evaluate_detection(g, res, tolerance=tolerance, subsets=("unobs",))["unobs"]
+        return evaluate_detection(g, res, tolerance=tolerance, subsets=("unobs",), ignore_rule=ignore_rule)[
+            "unobs"
+        ]
 
     last_res, counts = _with_oracle(raw_gt, raw_res, g, last, "last_sight")
     one = unobs(_with_oracle(raw_gt, raw_res, g, last, "one")[0])
@@ -171,6 +177,7 @@ def persistence_bounds(
         "bound_one": one["mAP"],
         "bound_one_class_aps": one["mean_dist_aps"],
         "retention": _retention(g, last, now),
+        "ignore_rule": ignore_rule,
     }
 
 

@@ -35,6 +35,11 @@ TABLE_NAMES: Final[tuple[str, ...]] = (
     "map",
 )
 
+#: fields that `REQUIRED_FIELDS` lists (our writer writes them) but a table we read may lack, as long
+#: as the devkit loads it: ``category.index`` came with the lidarseg release, so older nuScenes copies
+#: and nuScenes-format exports of other datasets do not have it, and no code here reads it.
+OPTIONAL_ON_READ: Final[dict[str, frozenset[str]]] = {"category": frozenset({"index"})}
+
 #: the fields of every record, per table, in nuScenes v1.0 order (records may carry more).
 REQUIRED_FIELDS: Final[dict[str, tuple[str, ...]]] = {
     "category": ("token", "name", "description", "index"),

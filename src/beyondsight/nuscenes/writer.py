@@ -41,7 +41,14 @@ from typing import Any
 
 import numpy as np
 
-from .schema import DEVKIT_ADDED_FIELDS, REQUIRED_FIELDS, TABLE_NAMES, VersionError, record_error
+from .schema import (
+    DEVKIT_ADDED_FIELDS,
+    OPTIONAL_ON_READ,
+    REQUIRED_FIELDS,
+    TABLE_NAMES,
+    VersionError,
+    record_error,
+)
 
 Tables = dict[str, list[dict]]
 
@@ -118,7 +125,7 @@ def _check_fields(tables: Tables) -> None:
         records = tables[table]
         if not isinstance(records, list):
             raise VersionError(f"{table}.json: table must be a list of records, got {type(records).__name__}")
-        required = REQUIRED_FIELDS[table]
+        required = tuple(f for f in REQUIRED_FIELDS[table] if f not in OPTIONAL_ON_READ.get(table, ()))
         need = frozenset(required)
         for i, r in enumerate(records):
             if isinstance(r, dict) and r.keys() >= need:

@@ -484,7 +484,7 @@ def extend(
     log=None,
 ) -> Path:
     """Write ``VERSION-permanence`` under ``dataroot``; returns its folder (DESIGN.md §6)."""
-    from tqdm import tqdm
+    from ..core.progress import progress_bar
 
     say = log or (lambda *_: None)
     dataroot = Path(dataroot)
@@ -512,7 +512,7 @@ def extend(
 
         n_workers = max(1, min(workers or os.cpu_count() or 1, len(works)))
         results: list[dict] = []
-        bar = tqdm(total=len(works), desc="extend", unit="scene", disable=not progress)
+        bar = progress_bar(len(works), "extend", "scene", progress)
         if n_workers == 1:
             for w in works:
                 results.append(fill_scene(w, prior))

@@ -354,7 +354,7 @@ def simulate(
     progress: bool = False,
 ) -> Path:
     """Simulate ``scenes`` scenes into a new nuScenes data root ``out``; returns the version folder."""
-    from tqdm import tqdm
+    from ..core.progress import progress_bar
 
     out = Path(out)
     _check_args(out, version, scenes, seed, workers, overwrite)
@@ -367,7 +367,7 @@ def simulate(
         jobs = [(i, seed, str(tmp), cfg) for i in range(scenes)]
         n_workers = min(workers or os.cpu_count() or 1, scenes)
         results: list[SceneResult] = []
-        bar = tqdm(total=scenes, desc="simulate", unit="scene", disable=not progress)
+        bar = progress_bar(scenes, "simulate", "scene", progress)
         if n_workers == 1:
             for j in jobs:
                 results.append(_run_scene(j))

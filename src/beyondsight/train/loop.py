@@ -197,6 +197,27 @@ def _save(path: Path, payload: dict) -> None:
     os.replace(tmp, path)
 
 
+def load_payload(path: str | os.PathLike[str], map_location: str | torch.device = "cpu") -> dict:
+    """A checkpoint file's contents, loaded as plain data (``weights_only=True``): tensors, dicts,
+    lists, numbers and strings only, so a file cannot run code when it is loaded. Anything else, or
+    a file that is no checkpoint, is a one-line `BeyondSightError` naming the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise BeyondSightError(f"{path}: no checkpoint file")
+    try:
+        payload = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise BeyondSightError(
+            f"{path}: not a checkpoint that loads as plain weights (refused: {first[:160]})"
+        ) from None
+    if not isinstance(payload, dict) or not isinstance(payload.get("model"), dict):
+        raise BeyondSightError(f"{path}: field 'model': missing; not a BeyondSight checkpoint")
+    if not isinstance(payload.get("config"), dict):
+        raise BeyondSightError(f"{path}: field 'config': missing; not a BeyondSight checkpoint")
+    return payload
+
+
 def _check_schedule(cfg: TrainConfig) -> None:
     """A non-positive epoch count or step cap would otherwise train one step without saying so."""
     for name in ("stage1_epochs", "stage2_epochs", "lr_stage1", "lr_stage2"):
@@ -218,7 +239,7 @@ def train(
     log=None,
 ) -> Path:
     """Train a model; returns the path of the final checkpoint ``WORK_DIR/model.pt``."""
-    from tqdm import tqdm
+    from ..core.progress import progress_bar
 
     cfg = cfg or TrainConfig()
     say = log or (lambda *_: None)
@@ -244,11 +265,7 @@ def train(
     if not ds.scenes:
         raise BeyondSightError(f"{version} split {cfg.split!r} has no scenes")
     ckpt_path = work / "checkpoint.pt"
-    state_payload = (
-        torch.load(ckpt_path, map_location="cpu", weights_only=False)
-        if resume and ckpt_path.exists()
-        else None
-    )
+    state_payload = load_payload(ckpt_path) if resume and ckpt_path.exists() else None
     if state_payload is None:
         _anchors(ds, model, cfg.seed)
     model.to(device)
@@ -288,11 +305,8 @@ def train(
         step = start_step if stage == start_stage else 0
         if state_payload is not None and stage == start_stage and "optimizer" in state_payload:
             opt.load_state_dict(state_payload["optimizer"])
-        bar = tqdm(
-            total=total,
-            initial=step,
-            desc=f"train {cfg.ablation} stage {stage}",
-            disable=not progress or rank,
+        bar = progress_bar(
+            total, f"train {cfg.ablation} stage {stage}", "step", progress and not rank, initial=step
         )
         temporal = None
         epoch = step // steps_per_epoch
@@ -372,10 +386,7 @@ def _init_distributed() -> bool:
 
 def load_model(checkpoint: str | os.PathLike[str], device: str = "cpu") -> tuple[nn.Module, dict]:
     """A trained model from ``model.pt`` (or ``checkpoint.pt``) and its training config."""
-    path = Path(checkpoint)
-    if not path.exists():
-        raise BeyondSightError(f"no checkpoint {path}")
-    payload = torch.load(path, map_location=device, weights_only=False)
+    payload = load_payload(checkpoint, map_location=device)
     cfg = payload["config"]
     model = build_model(
         cfg["preset"], **(ABLATIONS[cfg["ablation"]] | model_overrides(cfg.get("model_overrides", {})))
@@ -391,7 +402,7 @@ def export_checkpoint(src: str | os.PathLike[str], dst: str | os.PathLike[str], 
     ``meta`` (what data it was trained on, the command) is written beside it as ``meta.json``;
     `load_model` reads the fp16 weights back into the fp32 model.
     """
-    payload = torch.load(src, map_location="cpu", weights_only=False)
+    payload = load_payload(src)
     slim = {
         "model": {k: (v.half() if v.is_floating_point() else v) for k, v in payload["model"].items()},
         "config": payload["config"],

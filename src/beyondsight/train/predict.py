@@ -33,7 +33,7 @@ def _attribute(name: str, speed: float) -> str:
     return ""
 
 
-def _to_global(frame: Frame, det: dict) -> list[dict]:
+def _to_global(frame: Frame, det: dict, with_observability: bool = True) -> list[dict]:
     ego_t = frame.ego_translation
     eyaw = 2.0 * np.arctan2(frame.ego_rotation[3], frame.ego_rotation[0])
     c, s = np.cos(eyaw), np.sin(eyaw)
@@ -59,8 +59,9 @@ def _to_global(frame: Frame, det: dict) -> list[dict]:
             "detection_name": name,
             "detection_score": float(scores[i]),
             "attribute_name": _attribute(name, float(np.hypot(vx, vy))),
-            "observability_score": float(obs[i]),
         }
+        if with_observability:  # only a model with an observability head has a claim to report
+            rec["observability_score"] = float(obs[i])
         if tracks[i] >= 0:
             rec["tracking_id"] = f"{frame.scene}-{int(tracks[i])}"
         if trajs is not None:
@@ -83,7 +84,7 @@ def predict(
     progress: bool = False,
 ) -> dict:
     """Results of a checkpoint on a split, as the nuScenes submission dict (plus trajs and plans)."""
-    from tqdm import tqdm
+    from ..core.progress import progress_bar
 
     if device == "cpu":
         torch.set_num_threads(1)  # see `loop.train`: small ops, thread hand-offs dominate
@@ -93,7 +94,7 @@ def predict(
     results: dict[str, list[dict]] = {}
     plans: dict[str, list[list[float]]] = {}
     order = list(range(len(ds.scenes)))
-    bar = tqdm(total=len(ds), desc="predict", unit="frame", disable=not progress)
+    bar = progress_bar(len(ds), "predict", "frame", progress)
     for start in range(0, len(order), batch_size):
         group = order[start : start + batch_size]
         state = None
@@ -110,7 +111,7 @@ def predict(
             for f, det, m in zip(frames, model.decode(outputs), lengths, strict=True):
                 if k >= m:
                     continue
-                results[f.sample_token] = _to_global(f, det)
+                results[f.sample_token] = _to_global(f, det, model.cfg.observability_head)
                 if "plan" in det:
                     plans[f.sample_token] = det["plan"].numpy().astype(np.float64).round(4).tolist()
                 bar.update()

@@ -32,6 +32,15 @@ NAMES = {
 }
 
 
+#: the paper's headline numbers (Table "Ablation study", nuScenes-Permanence val): mAP_obs, mAP_unobs,
+#: mAP_all, L2 avg (m), CR avg (%)
+PAPER = {
+    "baseline-standard": (0.415, 0.000, 0.389, 0.61, 0.08),
+    "baseline-permanence": (0.403, 0.021, 0.388, 0.61, 0.08),
+    "beyondsight": (0.421, 0.249, 0.413, 0.54, 0.07),
+}
+
+
 def _f(v, digits: int = 3) -> str:
     if v is None or (isinstance(v, float) and not np.isfinite(v)):
         return "–"
@@ -55,6 +64,54 @@ def _get(d: dict, *keys, default=None):
             return default
         d = d[k]
     return d
+
+
+def _headline(m: dict) -> tuple:
+    return (_get(m, "detection", "obs", "mAP"), _get(m, "detection", "unobs", "mAP"), _get(m, "detection", "all", "mAP"),
+            _get(m, "planning", "all", "L2", "avg"), _get(m, "planning", "all", "collision_obs", "avg"))  # fmt: skip
+
+
+def _claims(metrics: dict[str, dict], references: dict[str, dict] | None) -> list[tuple[str, bool, str]]:
+    """The paper's headline claims, each with whether it holds here and the numbers that decide."""
+    bs, std, perm = (_headline(metrics[n]) if n in metrics else None for n in ("beyondsight", "baseline-standard",
+                                                                               "baseline-permanence"))  # fmt: skip
+    if bs is None or std is None or None in bs[:2] or None in std[:2]:
+        return []
+    out = []
+    base_unobs = max(std[1], perm[1] if perm and perm[1] is not None else 0.0)
+    out.append(("BeyondSight keeps hidden actors: mAP_unobs well above both baselines (paper: 0.249 vs 0.021 and 0.000)",
+                bs[1] >= 2 * base_unobs and bs[1] - base_unobs >= 0.02,
+                f"{bs[1]:.4f} vs {base_unobs:.4f} (the better baseline)"))  # fmt: skip
+    out.append(("Observable detection is not degraded: mAP_obs at most 0.02 below SparseDrive's (paper: 0.421 vs 0.415)",
+                bs[0] >= std[0] - 0.02, f"{bs[0]:.3f} vs {std[0]:.3f}"))  # fmt: skip
+    if None not in (bs[3], std[3], bs[4], std[4]):
+        out.append(("Planning improves: L2 avg below SparseDrive's (paper: 0.54 vs 0.61 m)", bs[3] < std[3],
+                    f"{bs[3]:.3f} vs {std[3]:.3f} m"))  # fmt: skip
+        out.append(("Collision rate no higher than SparseDrive's (paper: 0.07 vs 0.08 %)", bs[4] <= std[4],
+                    f"{100 * bs[4]:.2f} vs {100 * std[4]:.2f} %"))  # fmt: skip
+    cv = _get(references or {}, "constant-velocity", "planning", "all", "L2", "avg")
+    if cv is not None and bs[3] is not None:
+        out.append(("The learned planner beats going on at the ego's odometry (no model); the paper does not report it",
+                    bs[3] < cv, f"L2 avg {bs[3]:.3f} vs {cv:.3f} m"))  # fmt: skip
+    return out
+
+
+def _summary(metrics: dict[str, dict], references: dict[str, dict] | None, data: str) -> str:
+    rows = []
+    for name in PAPER:
+        if name not in metrics:
+            continue
+        ours, paper = _headline(metrics[name]), PAPER[name]
+        cells = [f"{_f(o)} ({p:.3f})" for o, p in zip(ours[:3], paper[:3], strict=True)]
+        cells += [f"{_f(ours[3], 2)} ({paper[3]:.2f})", f"{_pct(ours[4])} ({paper[4]:.2f})"]
+        rows.append([NAMES.get(name, name), *cells])
+    table = _table("Summary: ours (the paper's)", ["Method", "mAP_obs", "mAP_unobs", "mAP_all", "L2 avg (m)", "CR avg %"],
+                   rows, f"Ours: {data}. The paper's: nuScenes-Permanence val, camera-only SparseDrive-S scale models. "
+                   + _rule_note(metrics))  # fmt: skip
+    claims = _claims(metrics, references)
+    items = "".join(f"<li><b>{'holds' if ok else 'does not hold'}</b>: {html.escape(text)} &mdash; {html.escape(num)}</li>"
+                    for text, ok, num in claims)  # fmt: skip
+    return table + (f"<p>The paper's claims on this data:</p><ul>{items}</ul>" if items else "")
 
 
 def _planning(metrics: dict[str, dict], references: dict[str, dict] | None = None) -> str:
@@ -88,6 +145,16 @@ def _perception(metrics: dict[str, dict]) -> str:
     )
 
 
+def _rule_note(metrics: dict[str, dict]) -> str:
+    """Which ignore rule produced the obs / unobs figures (metrics.json ``meta.ignore_rule``)."""
+    rules = sorted({str(_get(m, "meta", "ignore_rule", default="one-to-one")) for m in metrics.values()})
+    what = {
+        "any": "the paper's ignore rule (a prediction near any box of the ignore set is dropped)",
+        "one-to-one": "the stricter one-to-one ignore rule of earlier releases (each ignored box absorbs one prediction)",
+    }
+    return "mAP_obs / mAP_unobs under " + "; ".join(what.get(r, r) for r in rules) + "."
+
+
 def _observability(metrics: dict[str, dict]) -> str:
     out = []
     for subset in ("all", "obs", "unobs"):
@@ -97,7 +164,8 @@ def _observability(metrics: dict[str, dict]) -> str:
             rows.append([NAMES.get(name, name), _f(d.get("mAP")), _f(d.get("NDS")),
                          _f(_get(m, "motion", subset, "car", "minADE")), _f(_get(m, "motion", subset, "car", "EPA"))])  # fmt: skip
         out.append(_table(f"Observability-conditioned ({subset})", ["Method", f"mAP_{subset}", f"NDS_{subset}",
-                          f"minADE_{subset}", f"EPA_{subset}"], rows))  # fmt: skip
+                          f"minADE_{subset}", f"EPA_{subset}"], rows,
+                          "all: the plain devkit metric on every box, no tolerance." if subset == "all" else _rule_note(metrics)))  # fmt: skip
     return "".join(out)
 
 
@@ -113,6 +181,7 @@ def _ablation(metrics: dict[str, dict]) -> str:
         "Ablation (rows run in this demo)",
         ["Configuration", "mAP_obs", "mAP_unobs", "mAP_all", "L2 avg", "CR avg %"],
         rows,
+        _rule_note(metrics),
     )
 
 
@@ -131,7 +200,8 @@ def _bound(bounds: dict[str, dict]) -> str:
         "Every hidden GT box whose actor the model detected (same class, within 2 m) at its last observable keyframe gets "
         "one more prediction at its true pose, scored as at that last sight, or 1.0; all other predictions stay. "
         "A temporal path that carries what this detector found at an actor's last sight, without removing its false "
-        "positives, cannot exceed the score-1 bound (beyondsight.eval.persistence_bound).",
+        "positives, cannot exceed the score-1 bound (beyondsight.eval.persistence_bound). Ignore rule: "
+        + ", ".join(sorted({str(b.get("ignore_rule", "one-to-one")) for b in bounds.values()})) + ".",
     )  # fmt: skip
 
 
@@ -144,16 +214,21 @@ def _occlusion(metrics: dict[str, dict]) -> str:
                 [
                     NAMES.get(name, name),
                     f"{b} s",
+                    "-" if o.get("num_gt") is None else str(o["num_gt"]),
                     _f(o.get("mAP")),
                     _f(o.get("NDS")),
-                    _f(o.get("TPR"), 2),
-                    _f(o.get("FDR"), 2),
+                    _f(o.get("TPR"), 2) if o.get("observability_head", True) else "no obs. head",
+                    _f(o.get("FDR"), 2) if o.get("observability_head", True) else "no obs. head",
                 ]
             )
     return _table(
         "Object permanence by occlusion duration",
-        ["Method", "T_occ", "mAP_unobs", "NDS_unobs", "TPR_unobs", "FDR_unobs"],
+        ["Method", "T_occ", "GT", "mAP_unobs", "NDS_unobs", "TPR_unobs", "FDR_unobs"],
         rows,
+        "Hidden boxes by time since last observation; boxes never observed before in the scene or hidden for more "
+        "than 6 s are in no bucket (they join every bucket's ignore set). TPR / FDR count the predictions a model "
+        "maintains as hidden (score >= 0.2, observability score < 0.5): a model without an observability head makes "
+        "no such claim. " + _rule_note(metrics),
     )
 
 
@@ -286,7 +361,7 @@ def qualitative(work: Path, gt: dict, out: Path) -> tuple[Path, bool] | None:
 
 def write_report(work: Path, stats: dict, quality: dict, tol: dict, metrics: dict[str, dict], sources: dict[str, str],
                  timings: dict[str, float], gt: dict, bounds: dict[str, dict] | None = None,
-                 references: dict[str, dict] | None = None) -> Path:  # fmt: skip
+                 references: dict[str, dict] | None = None, data_note: str = "") -> Path:  # fmt: skip
     """Write ``WORK/report.html`` (atomically); figures are PNGs beside it. ``references``: planners
     that are no model (planning metrics only), as extra rows of the planning table."""
     figs = work / "figures"
@@ -312,7 +387,8 @@ def write_report(work: Path, stats: dict, quality: dict, tol: dict, metrics: dic
     tim = ", ".join(f"{k} {v:.0f} s" for k, v in timings.items())
     body = (
         "<h1>BeyondSight demo report</h1>"
-        f"<p>Models: <ul>{src}</ul></p><p class='note'>Timings: {html.escape(tim)}</p>"
+        + _summary(metrics, references, data_note or "the embedded simulator")
+        + f"<p>Models: <ul>{src}</ul></p><p class='note'>Timings: {html.escape(tim)}</p>"
         + _planning(metrics, references) + _perception(metrics) + _observability(metrics) + _ablation(metrics) + (_bound(bounds) if bounds else "") + _occlusion(metrics)
         + _quality(quality) + _coefficients(tol) + _stats(stats) + "".join(img)
     )  # fmt: skip

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from beyondsight.core.constants import DEFAULT_IGNORE_RULE, IGNORE_RULES
 from beyondsight.core.errors import BeyondSightError
 from beyondsight.core.io import write_json_atomic
 
@@ -34,7 +35,14 @@ def _run_evaluate(args: argparse.Namespace) -> None:
         return tqdm(it, desc="evaluate", unit="metric", leave=False, disable=None)
 
     try:
-        metrics = evaluate(args.gt, args.results, args.tolerance, args.subset, progress=progress)
+        metrics = evaluate(
+            args.gt,
+            args.results,
+            args.tolerance,
+            args.subset,
+            progress=progress,
+            ignore_rule=args.ignore_rule,
+        )
     except EvalInputError as e:
         raise BeyondSightError(str(e)) from None
     print(format_tables(metrics), end="")
@@ -57,6 +65,13 @@ def add_eval_commands(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--tolerance", default=None, help="tolerance.json (default: the paper's coefficients)")
     p.add_argument(
         "--subset", default=None, choices=["high-occlusion"], help="also plan on this sample subset"
+    )
+    p.add_argument(
+        "--ignore-rule",
+        choices=IGNORE_RULES,
+        default=DEFAULT_IGNORE_RULE,
+        help="'any' (the paper's: a prediction near any ignored box is dropped) or 'one-to-one' "
+        "(stricter, earlier releases: each ignored box absorbs one prediction)",
     )
     p.add_argument("--out", required=True, help="metrics.json to write")
     p.set_defaults(func=_run_evaluate)
