@@ -109,9 +109,12 @@ def _add_validate(sub: argparse._SubParsersAction) -> None:
 def _run_validate(args: argparse.Namespace) -> None:
     from pathlib import Path
 
+    from .core.io import check_output_path
     from .permanence.validate import format_quality, validate
     from .viz.stats import occlusion_stats
 
+    if args.out:
+        check_output_path(args.out)
     result = validate(args.dataroot, args.version)
     print(format_quality(result))
     out = args.out or str(Path(args.dataroot) / f"{args.version}-permanence" / "label_quality.json")
@@ -137,10 +140,12 @@ def _add_fit_tolerance(sub: argparse._SubParsersAction) -> None:
 def _run_fit_tolerance(args: argparse.Namespace) -> None:
     from pathlib import Path
 
+    from .core.io import check_output_path
     from .permanence.tolerance import fit_tolerance_pairs, format_coefficients, write_tolerance
     from .permanence.validate import tolerance_pairs
     from .viz.stats import error_growth
 
+    check_output_path(args.out)
     pairs = tolerance_pairs(args.dataroot, args.version)
     result = fit_tolerance_pairs(pairs)
     result["version"] = args.version
@@ -167,7 +172,7 @@ def _finite(obj):
 
 
 def _add_train(sub: argparse._SubParsersAction) -> None:
-    from .train.loop import ABLATIONS
+    from .core.ablations import ABLATIONS
 
     p = sub.add_parser("train", help="two-stage training of BeyondSight or an ablation (torchrun for DDP)")
     p.add_argument("--config", default="sim-small", help="model preset (sim-small | nuscenes-r50)")
@@ -226,8 +231,10 @@ def _add_predict(sub: argparse._SubParsersAction) -> None:
 
 
 def _run_predict(args: argparse.Namespace) -> None:
+    from .core.io import check_output_path
     from .train.predict import predict, write_results
 
+    check_output_path(args.out)
     res = predict(
         args.checkpoint, args.dataroot, args.version, args.split, args.batch_size, args.device, progress=True
     )
@@ -268,6 +275,8 @@ def _run_demo(args: argparse.Namespace) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="beyondsight", description=__doc__)
+    parser.add_argument("--version", action="version", version=f"beyondsight {_package_version()}")
+    parser.add_argument("--debug", action="store_true", help="show the traceback of an unexpected error")
     sub = parser.add_subparsers(dest="command", required=True)
     _add_simulate(sub)
     _add_plot_scene(sub)
@@ -281,20 +290,50 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _package_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("beyondsight")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point; bad input gives a one-line error and exit code 2."""
+    """Entry point. Bad input (including a file that cannot be read or written) gives a one-line
+    error and exit code 2; anything unexpected one line and exit code 1 (the traceback with
+    ``--debug``); Ctrl-C exit code 130."""
     from .nuscenes.schema import VersionError
 
     parser = build_parser()
     args = parser.parse_args(argv)
+    where = f"beyondsight {args.command}"
     try:
         args.func(args)
     except (BeyondSightError, VersionError) as e:
-        print(f"beyondsight {args.command}: error: {e}", file=sys.stderr)
+        print(f"{where}: error: {_one_line(e)}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        path = e.filename if e.filename is not None else ""
+        what = e.strerror or type(e).__name__
+        print(f"{where}: error: {path}{': ' if path else ''}{_one_line(what)}", file=sys.stderr)
+        return 2
+    except json.JSONDecodeError as e:
+        print(f"{where}: error: not valid JSON: {_one_line(e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"beyondsight {args.command}: interrupted", file=sys.stderr)
+        print(f"{where}: interrupted", file=sys.stderr)
         return 130
+    except Exception as e:  # the last line of defence: one line, not a traceback
+        if args.debug:
+            raise
+        print(f"{where}: unexpected error: {type(e).__name__}: {_one_line(e)[:300]} (rerun with --debug for "
+              "the traceback)", file=sys.stderr)  # fmt: skip
+        return 1
     return 0
 
 

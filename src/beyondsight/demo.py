@@ -20,13 +20,12 @@ import json
 import os
 import shutil
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
-from multiprocessing import get_context
 from pathlib import Path
 
 from .core.errors import BeyondSightError
+from .core.workers import worker_pool
 
 MODELS = (
     ("baseline-standard", "baseline", "v1.0-sim"),
@@ -81,19 +80,57 @@ def _score_job(args: tuple) -> tuple[dict, dict, dict[str, float]]:
             lambda: predict(out_dir / "model.pt", data, "v1.0-sim-permanence", "val", progress=True),
         )
         write_results(res, res_path)
+    key = _score_key(gt, tol, res_path)
+    cached = _cached_scores(out_dir, key)
+    if cached is not None:
+        print(f"[demo] evaluate {name}: unchanged since the last run, reusing metrics.json", flush=True)
+        return cached[0], cached[1], timings
     results = json.loads(res_path.read_text())
-    metrics = _timed(timings, f"evaluate {name}", lambda: evaluate(gt, results, tolerance=tol))
-    write_text_atomic(out_dir / "metrics.json", json.dumps(metrics, indent=1))
+
+    def announce(steps):
+        for step in steps:
+            print(f"[demo] evaluate {name}: {step} ...", flush=True)
+            yield step
+
+    metrics = _timed(
+        timings, f"evaluate {name}", lambda: evaluate(gt, results, tolerance=tol, progress=announce)
+    )
+    print(f"[demo] persistence bound {name} ...", flush=True)
     bounds = _timed(timings, f"persistence bound {name}", lambda: persistence_bounds(gt, results, tol))
     write_text_atomic(out_dir / "persistence_bound.json", json.dumps(bounds, indent=1))
+    write_text_atomic(out_dir / "metrics.json", json.dumps(metrics, indent=1))
+    write_text_atomic(out_dir / "score_key.txt", key + "\n")
     return metrics, bounds, timings
+
+
+def _score_key(gt: dict, tol: dict, results: Path) -> str:
+    """What a model's scores depend on: the evaluation code, the ground truth, the tolerance and
+    the results file (by content)."""
+    from . import eval as eval_package
+
+    h = hashlib.sha1()
+    for src in sorted(Path(eval_package.__file__).parent.glob("*.py")):
+        h.update(src.read_bytes())
+    h.update(json.dumps(gt, sort_keys=True).encode())
+    h.update(json.dumps(tol, sort_keys=True, default=str).encode())
+    st = results.stat()
+    h.update(_file_sha1(str(results.resolve()), st.st_size, st.st_mtime_ns).encode())
+    return h.hexdigest()
+
+
+def _cached_scores(out_dir: Path, key: str) -> tuple[dict, dict] | None:
+    """The metrics and bounds of an earlier run with the same `_score_key`, else None."""
+    paths = [out_dir / n for n in ("score_key.txt", "metrics.json", "persistence_bound.json")]
+    if not all(p.exists() for p in paths) or paths[0].read_text().strip() != key:
+        return None
+    return json.loads(paths[1].read_text()), json.loads(paths[2].read_text())
 
 
 def _run_pool(fn, jobs: list, workers: int) -> list:
     """``fn`` over ``jobs`` in ``workers`` spawned processes (a clean torch runtime each), in order;
     inline when one worker or one job."""
     if workers > 1 and len(jobs) > 1:
-        with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=get_context("spawn")) as pool:
+        with worker_pool(min(workers, len(jobs)), "spawn") as pool:
             return list(pool.map(fn, jobs))
     return [fn(j) for j in jobs]
 
@@ -302,11 +339,16 @@ def demo(
     return report
 
 
-def annotations_sha1(data: str | os.PathLike[str], version: str) -> str:
-    """SHA-1 of a version's ``sample_annotation.json``: which labels a model was trained on."""
+def _annotations_file(data: str | os.PathLike[str], version: str) -> tuple[str, int, int]:
+    """(path, size, mtime) of a version's ``sample_annotation.json``: the cache key of its hashes."""
     path = Path(data) / version / "sample_annotation.json"
     st = path.stat()
-    return _file_sha1(str(path.resolve()), st.st_size, st.st_mtime_ns)
+    return str(path.resolve()), st.st_size, st.st_mtime_ns
+
+
+def annotations_sha1(data: str | os.PathLike[str], version: str) -> str:
+    """SHA-1 of a version's ``sample_annotation.json``: which labels a model was trained on."""
+    return _file_sha1(*_annotations_file(data, version))
 
 
 @lru_cache(maxsize=8)
@@ -321,9 +363,7 @@ def _file_sha1(path: str, size: int, mtime_ns: int) -> str:
 
 def annotations_fingerprint(data: str | os.PathLike[str], version: str) -> dict:
     """`nuscenes.fingerprint` of a version's ``sample_annotation.json`` (cached per file version)."""
-    path = Path(data) / version / "sample_annotation.json"
-    st = path.stat()
-    return _file_fingerprint(str(path.resolve()), st.st_size, st.st_mtime_ns)
+    return _file_fingerprint(*_annotations_file(data, version))
 
 
 @lru_cache(maxsize=8)

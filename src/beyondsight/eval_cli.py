@@ -12,13 +12,14 @@ from typing import Any
 
 from beyondsight.core.constants import DEFAULT_IGNORE_RULE, IGNORE_RULES
 from beyondsight.core.errors import BeyondSightError
-from beyondsight.core.io import write_json_atomic
+from beyondsight.core.io import check_output_path, write_json_atomic
 
 
 def _run_export_gt(args: argparse.Namespace) -> None:
     from beyondsight.eval.evaluate import json_safe
     from beyondsight.eval.export_gt import export_gt
 
+    check_output_path(args.out)
     gt = export_gt(args.dataroot, args.version, args.split)
     out = write_json_atomic(args.out, json_safe(gt))
     m = gt["meta"]
@@ -34,6 +35,7 @@ def _run_evaluate(args: argparse.Namespace) -> None:
     def progress(it: Any) -> Any:
         return tqdm(it, desc="evaluate", unit="metric", leave=False, disable=None)
 
+    check_output_path(args.out)
     try:
         metrics = evaluate(
             args.gt,

@@ -93,7 +93,7 @@ def test_ego_distance_and_yaw_are_the_devkits_bit_for_bit() -> None:
     boxes = []
     q = rng.normal(size=(300, 4))
     q[:100] /= np.linalg.norm(q[:100], axis=1, keepdims=True)
-    q[100] = [0.0, 0.0, 0.0, 0.0]
+    q[100] = [0.0, 0.0, 0.0, 1e-300]  # tiny, not zero: the devkit's normalisation path
     q[101] = [0.0, 0.0, 0.0, 1.0]
     xyz = rng.uniform(-300, 300, (300, 3))
     for i in range(300):
@@ -109,6 +109,30 @@ def test_ego_distance_and_yaw_are_the_devkits_bit_for_bit() -> None:
         box.ego_translation = tuple(b["translation"][k] - ego[k] for k in range(3))
         ref_dist.append(box.ego_dist)
     np.testing.assert_array_equal(g.boxes.ego_dist, ref_dist)
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "problem"),
+    [
+        ("rotation", [0.0, 0.0, 0.0, 0.0], "the zero quaternion is not a rotation"),
+        ("translation", [True, 0.0, 0.0], "must be a list of 3 numbers"),
+        ("provenance", "guessed", "must be one of extrapolated, interpolated, observable, zero-point"),
+    ],
+)
+def test_silently_wrong_box_values_are_one_line_errors(field: str, value: object, problem: str) -> None:
+    boxes = [_gt_box(), _gt_box()]
+    boxes[1][field] = value
+    with pytest.raises(EvalInputError, match=f"gt: sample 's' box 1: field '{field}': {problem}"):
+        load_gt({"samples": {"s": {"ego_translation": [0.0, 0.0, 0.0], "boxes": boxes}}})
+
+
+def test_a_driving_command_outside_0_1_2_is_an_error(tmp_path: Path) -> None:
+    path = tmp_path / "gt.json"
+    path.write_text(json.dumps({"samples": {"s": {"ego_translation": [0, 0, 0], "boxes": [], "command": 7}}}))
+    with pytest.raises(
+        EvalInputError, match=f"{path}: sample 's': field 'command': must be 0, 1 or 2, got 7"
+    ):
+        load_gt(path)
 
 
 def test_bike_rack_rule_equals_the_devkits_points_in_box() -> None:

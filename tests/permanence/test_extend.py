@@ -143,6 +143,20 @@ def test_interior_gap_is_interpolated_on_the_line(tmp_path: Path) -> None:
     assert all(abs(a["last_obs_speed"] - 5.0) < 1e-6 for a in interp)
 
 
+def test_tables_without_category_index_are_accepted(tmp_path: Path) -> None:
+    # category.index came with nuScenes-lidarseg: older copies lack it, and the devkit loads them
+    states = moving([0, 1, 2, 3, 7, 8, 9])
+    build_version(tmp_path, {"s0": (10, [car(states)]), "s1": (4, [])})
+    cat_path = tmp_path / "v1.0-hand" / "category.json"
+    cats = json.loads(cat_path.read_text())
+    cat_path.write_text(json.dumps([{k: v for k, v in c.items() if k != "index"} for c in cats]))
+    _load(tmp_path, "v1.0-hand")  # the devkit reads it
+    out = extend(tmp_path, "v1.0-hand", workers=1)
+    anns = json.loads((out / "sample_annotation.json").read_text())
+    assert sum(a["provenance"] == "interpolated" for a in anns) == 3
+    _load(tmp_path, out.name)
+
+
 def test_terminal_gap_is_extrapolated_for_at_most_six_seconds(tmp_path: Path) -> None:
     build_version(tmp_path, {"s0": (30, [car(moving(range(4)))]), "s1": (4, [])})
     out = extend(tmp_path, "v1.0-hand", workers=1)

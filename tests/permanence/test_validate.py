@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 import pytest
-from handbuilt import build_version, car
+from handbuilt import build_version, car, moving
 
 from beyondsight.cli import main
 from beyondsight.core.errors import BeyondSightError
@@ -78,3 +78,21 @@ def test_fit_tolerance_without_pairs_uses_the_defaults(tmp_path: Path, capsys) -
     printed = capsys.readouterr().out
     assert "paper's coefficients are used" in printed
     assert json.loads(out.read_text())["coefficients"]["vehicle"]["alpha"] == 0.0568
+
+
+@pytest.mark.parametrize("command", ["export-gt", "validate", "fit-tolerance"])
+def test_commands_that_read_tables_validate_them_first(
+    tmp_path: Path, capsys: pytest.CaptureFixture, command: str
+) -> None:
+    build_version(tmp_path, {"s0": (10, [car(moving([0, 1, 2, 3, 7, 8, 9]))]), "s1": (4, [])})
+    table = tmp_path / "v1.0-hand" / "sample_annotation.json"
+    anns = json.loads(table.read_text())
+    anns[2]["translation"][0] = float("nan")
+    table.write_text(json.dumps(anns))
+    out = tmp_path / "out.json"
+    argv = [command, "--dataroot", str(tmp_path), "--version", "v1.0-hand", "--out", str(out)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert "sample_annotation" in err[0] and anns[2]["token"] in err[0] and "translation" in err[0]
+    assert not out.exists()

@@ -151,11 +151,17 @@ def test_non_empty_output_is_refused_without_overwrite(tmp_path: Path, capsys) -
     assert (out / "keep.txt").read_text() == "precious"
 
 
-def test_overwrite_replaces_the_output(tmp_path: Path) -> None:
+def test_overwrite_replaces_an_earlier_simulation_only(tmp_path: Path) -> None:
     out = tmp_path / "out"
     out.mkdir()
     (out / "old.txt").write_text("old")
-    simulate(out, scenes=1, workers=1, overwrite=True, config=dataclasses.replace(SMALL, n_keyframes=3))
+    cfg = dataclasses.replace(SMALL, n_keyframes=3)
+    with pytest.raises(SimulationError, match="not an earlier simulation's output"):
+        simulate(out, scenes=1, workers=1, overwrite=True, config=cfg)
+    assert (out / "old.txt").read_text() == "old"  # a folder of something else is never deleted
+    (out / "v1.0-sim").mkdir()
+    (out / "v1.0-sim" / "sim_stats.json").write_text("{}")
+    simulate(out, scenes=1, workers=1, overwrite=True, config=cfg)
     assert not (out / "old.txt").exists()
     assert (out / "v1.0-sim" / "sample.json").exists()
     assert [p.name for p in tmp_path.iterdir()] == ["out"]  # no temp or old folders left behind

@@ -193,3 +193,13 @@ def test_a_checkpoint_that_would_run_code_is_refused(tmp_path: Path) -> None:
     torch.save([1, 2], tmp_path / "list.pt")
     with pytest.raises(BeyondSightError, match="field 'model'"):
         load_model(tmp_path / "list.pt")
+
+
+def test_results_with_non_finite_values_are_refused(tmp_path: Path) -> None:
+    from beyondsight.core.errors import BeyondSightError
+    from beyondsight.train.predict import write_results
+
+    out = tmp_path / "results.json"
+    with pytest.raises(BeyondSightError, match="NaN or infinite"):
+        write_results({"meta": {}, "results": {"s": [{"translation": [float("nan"), 0.0, 0.0]}]}}, out)
+    assert not out.exists() and not list(tmp_path.iterdir())

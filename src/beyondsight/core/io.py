@@ -9,6 +9,26 @@ from pathlib import Path
 from typing import Any
 
 
+def check_output_path(path: str | os.PathLike[str], what: str = "--out") -> Path:
+    """``path`` as a `Path` if a file can be written there, else a one-line `BeyondSightError` naming
+    it: checked before the work starts, so a bad ``--out`` fails in a second, not after the work."""
+    from .errors import BeyondSightError
+
+    p = Path(path)
+    if p.is_dir():
+        raise BeyondSightError(f"{what} {p}: is a directory, not a file")
+    parent = p.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent  # write_text_atomic creates the missing folders below this one
+    if not parent.is_dir():
+        raise BeyondSightError(f"{what} {p}: {parent} is not a directory")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise BeyondSightError(f"{what} {p}: {parent} is not writable")
+    if p.exists() and not os.access(p, os.W_OK):
+        raise BeyondSightError(f"{what} {p}: not writable")
+    return p
+
+
 def write_text_atomic(path: str | os.PathLike[str], text: str) -> Path:
     """Write ``text`` to ``path`` atomically (parent folders are created)."""
     path = Path(path)

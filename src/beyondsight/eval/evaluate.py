@@ -106,8 +106,8 @@ def evaluate(
     gt_raw = _read(gt, "gt")
     res_raw = _read(results, "results")
     coefficients = normalize_tolerance(tolerance)
-    g = load_gt(gt_raw)
-    p = load_results(res_raw, g)
+    g = load_gt(gt_raw, None if isinstance(gt, Mapping) else os.fspath(gt))
+    p = load_results(res_raw, g, None if isinstance(results, Mapping) else os.fspath(results))
     track_ids = prediction_track_ids(res_raw)
     skipped: dict[str, str] = {}
     steps = ["detection", "occlusion"]

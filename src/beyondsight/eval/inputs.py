@@ -161,6 +161,8 @@ def _fast_matrix(col: list[Any], width: int) -> NDArrayFloat | None:
             return np.zeros((0, width))
         if not (np.fromiter(map(len, col), dtype=np.int64, count=n) == width).all():
             return None
+        if bool in set(map(type, chain.from_iterable(col))):
+            return None  # JSON true / false are ints to `array`: the careful path names them
         buf = array.array("d", chain.from_iterable(col))
     except (TypeError, ValueError):
         return None
@@ -322,6 +324,10 @@ def _common(bx: _Boxes, ego: NDArrayFloat) -> dict[str, Any]:
     translation = bx.vectors("translation", 3)
     size = bx.vectors("size", 3, positive=True)
     rotation = bx.vectors("rotation", 4)
+    zero = ~(np.abs(rotation).max(axis=1, initial=0.0) > 0)
+    if zero.any():
+        i = int(np.flatnonzero(zero)[0])
+        raise bx.fail(i, "rotation", "the zero quaternion is not a rotation")
     # null velocity components read as NaN ("no estimate"), as JSON has no NaN literal
     vel_col = [
         [math.nan if x is None else x for x in v] if isinstance(v, list) and None in v else v
@@ -342,11 +348,26 @@ def _common(bx: _Boxes, ego: NDArrayFloat) -> dict[str, Any]:
     }
 
 
-def load_gt(gt: GroundTruth | Mapping[str, Any] | str | os.PathLike[str]) -> GroundTruth:
-    """Read and validate ``gt.json`` (a path or the loaded dict) into a `GroundTruth`."""
+def _name(obj: Any, default: str, name: str | None) -> str:
+    """What error messages call an input: ``name``, else the file's path, else ``default``."""
+    if name is not None:
+        return name
+    return os.fspath(obj) if isinstance(obj, (str, os.PathLike)) else default
+
+
+#: the values gt.json may hold in ``provenance`` (DESIGN §3.2) and ``command`` (0 right, 1 left, 2 straight).
+PROVENANCES = frozenset({"observable", "zero-point", "interpolated", "extrapolated"})
+COMMANDS = frozenset({0, 1, 2})
+
+
+def load_gt(
+    gt: GroundTruth | Mapping[str, Any] | str | os.PathLike[str], name: str | None = None
+) -> GroundTruth:
+    """Read and validate ``gt.json`` (a path or the loaded dict) into a `GroundTruth`; messages
+    name ``name`` (default: the path, or "gt")."""
     if isinstance(gt, GroundTruth):
         return gt
-    what = "gt"
+    what = _name(gt, "gt", name)
     data = _read_json(gt, what)
     samples = _samples_mapping(data, "samples", what)
     tokens = tuple(samples.keys())
@@ -367,6 +388,9 @@ def load_gt(gt: GroundTruth | Mapping[str, Any] | str | os.PathLike[str]) -> Gro
             ) from None
         if not np.isfinite(ego[s]).all():
             raise EvalInputError(f"{what}: sample {tok!r}: field 'ego_translation': not finite: {e!r}")
+        cmd = rec.get("command", 0)
+        if type(cmd) is not int or cmd not in COMMANDS:
+            raise EvalInputError(f"{what}: sample {tok!r}: field 'command': must be 0, 1 or 2, got {cmd!r}")
         boxes = rec.get("boxes", [])
         if not isinstance(boxes, list):
             raise EvalInputError(f"{what}: sample {tok!r}: field 'boxes': must be a list")
@@ -393,6 +417,12 @@ def load_gt(gt: GroundTruth | Mapping[str, Any] | str | os.PathLike[str]) -> Gro
     observable = np.array(
         [(n > 0) if o is None else o for o, n in zip(obs_col, num_pts_col, strict=True)], dtype=bool
     ).reshape(-1)
+    prov_col = bx.column("provenance", "observable", required=False)
+    if not PROVENANCES.issuperset(set(map(str, prov_col))) or any(type(v) is not str for v in prov_col):
+        i = next(i for i, v in enumerate(prov_col) if type(v) is not str or v not in PROVENANCES)
+        raise bx.fail(
+            i, "provenance", f"must be one of {', '.join(sorted(PROVENANCES))}, got {prov_col[i]!r}"
+        )
     instance = np.empty(len(bx.boxes), dtype=object)
     instance[:] = bx.column("instance_token", "", required=False)
     boxes = GTBoxes(
@@ -422,16 +452,17 @@ def load_gt(gt: GroundTruth | Mapping[str, Any] | str | os.PathLike[str]) -> Gro
 
 
 def load_results(
-    results: PredBoxes | Mapping[str, Any] | str | os.PathLike[str], gt: GroundTruth
+    results: PredBoxes | Mapping[str, Any] | str | os.PathLike[str], gt: GroundTruth, name: str | None = None
 ) -> PredBoxes:
-    """Read and validate ``results.json`` (a path or the loaded dict) against the samples of ``gt``.
+    """Read and validate ``results.json`` (a path or the loaded dict) against the samples of ``gt``;
+    messages name ``name`` (default: the path, or "results").
 
     Boxes keep the file's order (samples in the order of ``results``, boxes in list order): the
     devkit breaks score ties by that order.
     """
     if isinstance(results, PredBoxes):
         return results
-    what = "results"
+    what = _name(results, "results", name)
     data = _read_json(results, what)
     res = _samples_mapping(data, "results", what)
     index = gt.sample_index

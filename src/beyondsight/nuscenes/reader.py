@@ -66,11 +66,24 @@ def _found_versions(root: Path) -> list[str]:
     )
 
 
-def load_nuscenes(dataroot: str | os.PathLike[str], version: str, verbose: bool = False) -> NuScenes:
+def tables_of(nusc: NuScenes) -> dict[str, list[dict]]:
+    """The loaded tables as plain records, without the fields the devkit adds on loading."""
+    out = {}
+    for name in TABLE_NAMES:
+        drop = set(DEVKIT_ADDED_FIELDS.get(name, ()))
+        out[name] = [{k: v for k, v in r.items() if k not in drop} for r in getattr(nusc, name)]
+    return out
+
+
+def load_nuscenes(
+    dataroot: str | os.PathLike[str], version: str, verbose: bool = False, check: bool = True
+) -> NuScenes:
     """Load ``DATAROOT/VERSION`` with nuscenes-devkit; silent unless ``verbose``.
 
     Raises `VersionError` (one line) for a missing version folder (listing the versions found), a
-    missing table file, malformed JSON, or records the devkit cannot index (e.g. a missing map file).
+    missing table file, malformed JSON, or records the devkit cannot index (e.g. a missing map file);
+    with ``check`` (every command that reads tables) also for every problem `writer.validate_tables`
+    finds (NaN coordinates, non-unit quaternions, broken prev/next chains, ...).
     """
     root = Path(dataroot)
     folder = root / version
@@ -83,10 +96,18 @@ def load_nuscenes(dataroot: str | os.PathLike[str], version: str, verbose: bool 
     sink = contextlib.nullcontext() if verbose else contextlib.redirect_stdout(io.StringIO())
     try:
         with sink:
-            return _CheckedNuScenes(version=version, dataroot=str(root), verbose=verbose)
+            nusc = _CheckedNuScenes(version=version, dataroot=str(root), verbose=verbose)
     except (KeyError, IndexError, AssertionError, TypeError) as e:
         detail = f"{type(e).__name__}: {e}".replace("\n", " ")
         raise VersionError(f"cannot index nuScenes version {version!r} under {root}: {detail}") from None
+    if check:
+        from .writer import validate_tables
+
+        try:
+            validate_tables(tables_of(nusc))
+        except VersionError as e:
+            raise VersionError(f"{folder}: {e}") from None
+    return nusc
 
 
 def _float_rows(records: list[dict], field: str, width: int) -> np.ndarray:

@@ -3,7 +3,7 @@
 Why: every producer of a version (the simulator, the permanence extension) must hand the devkit, the
 evaluator and the trainer tables that are mutually consistent. A version that half-exists after a
 crash, or that holds a broken prev/next chain, fails far from its cause. So `write_version` validates
-first, writes into a hidden temp folder beside the target (``DATAROOT/.VERSION.tmp-<random>``) and
+first, writes into a hidden temp folder beside the target (``DATAROOT/.VERSION.tmp-<pid>-<random>``; a rerun removes those of dead processes) and
 renames it into place; a previous version is deleted only once the new one is in place.
 
 `validate_tables` stops at the first problem, in this order, raising `VersionError` with one line
@@ -34,13 +34,13 @@ import json
 import os
 import secrets
 import shutil
-import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..core.workers import make_temp_dir
 from .schema import (
     DEVKIT_ADDED_FIELDS,
     OPTIONAL_ON_READ,
@@ -634,7 +634,7 @@ def write_version(
     validate_tables(tables)
 
     root.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{version}.tmp-", dir=root))
+    tmp = make_temp_dir(root, version)
     done = False
     try:
         for table in TABLE_NAMES:

@@ -26,10 +26,8 @@ from __future__ import annotations
 import json
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from functools import lru_cache
-from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
@@ -40,8 +38,8 @@ from ..core.constants import US_PER_S
 from ..core.errors import BeyondSightError
 from ..core.geometry import NDArrayFloat, wrap_angle, yaw_to_quaternion
 from ..core.tracks import Track
-from ..nuscenes.reader import load_nuscenes, load_splits, load_tracks
-from ..nuscenes.schema import DEVKIT_ADDED_FIELDS, TABLE_NAMES, make_token
+from ..nuscenes.reader import load_nuscenes, load_splits, load_tracks, tables_of
+from ..nuscenes.schema import make_token
 from ..nuscenes.writer import finalize_instances, validate_tables, write_version
 from . import forecast as F
 from .ctra import interpolate
@@ -366,14 +364,6 @@ def _run_scene(args: tuple[SceneWork, F.ForecastPrior | None]) -> dict:
 # ------------------------------------------------------------------------------------------ driver
 
 
-def _tables_of(nusc) -> dict[str, list[dict]]:
-    out = {}
-    for name in TABLE_NAMES:
-        drop = set(DEVKIT_ADDED_FIELDS.get(name, ()))
-        out[name] = [{k: v for k, v in r.items() if k not in drop} for r in getattr(nusc, name)]
-    return out
-
-
 def scene_works(nusc, tracks: dict[str, list[Track]], dataroot: Path) -> list[SceneWork]:
     maps_by_log = {}
     for m in nusc.map:
@@ -485,14 +475,15 @@ def extend(
 ) -> Path:
     """Write ``VERSION-permanence`` under ``dataroot``; returns its folder (DESIGN.md §6)."""
     from ..core.progress import progress_bar
+    from ..core.workers import worker_pool
 
     say = log or (lambda *_: None)
     dataroot = Path(dataroot)
     if version.endswith(SUFFIX):
         raise ExtensionError(f"{version} is already a permanence version")
     t_start = time.perf_counter()
-    nusc = load_nuscenes(dataroot, version)
-    tables = _tables_of(nusc)
+    nusc = load_nuscenes(dataroot, version, check=False)
+    tables = tables_of(nusc)
     validate_tables(tables)
     tracks = load_tracks(nusc)
     _check_values(tracks)
@@ -518,7 +509,7 @@ def extend(
                 results.append(fill_scene(w, prior))
                 bar.update()
         else:
-            with ProcessPoolExecutor(n_workers, mp_context=get_context("fork")) as pool:
+            with worker_pool(n_workers) as pool:
                 for r in pool.map(
                     _run_scene, [(w, prior) for w in works], chunksize=max(1, len(works) // (8 * n_workers))
                 ):

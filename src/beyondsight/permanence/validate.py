@@ -387,7 +387,10 @@ def quality_table(
     gen = labels["provenance"] != "zero-point"
     n_gen = int(gen.sum())
     w = weights if weights is not None else np.ones(len(rows.get("error", [])))
-    out = [{"section": "all", "row": "All", "labels": 1.0 if n_added else 0.0, "metrics": None}]
+    # "All": every label the extension added, measured over every holdout reconstruction (zero-point
+    # labels are the dataset's own boxes, kept as annotated: nothing to reconstruct)
+    out = [{"section": "all", "row": "All", "labels": 1.0 if n_added else 0.0,
+            "metrics": _metrics(rows["error"], rows["iou"], w) if len(w) else None}]  # fmt: skip
     out.append(
         {
             "section": "all",

@@ -16,10 +16,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import tempfile
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
-from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
@@ -315,6 +312,11 @@ def _scene_tables(
     return SceneResult(tables=tables, truth=truth, counters=counters)
 
 
+def _looks_simulated(folder: Path) -> bool:
+    """Whether ``folder`` holds a data root this simulator wrote (a version with ``sim_stats.json``)."""
+    return any(p.is_file() for p in folder.glob("*/sim_stats.json"))
+
+
 def _check_args(
     out: Path, version: str, scenes: int, seed: int, workers: int | None, overwrite: bool
 ) -> None:
@@ -328,8 +330,14 @@ def _check_args(
         raise SimulationError(f"invalid version name {version!r}")
     if out.exists() and not out.is_dir():
         raise SimulationError(f"output {out} exists and is not a folder")
-    if out.exists() and any(out.iterdir()) and not overwrite:
-        raise SimulationError(f"output folder {out} is not empty (pass --overwrite to replace it)")
+    if out.exists() and any(out.iterdir()):
+        if not overwrite:
+            raise SimulationError(f"output folder {out} is not empty (pass --overwrite to replace it)")
+        if not _looks_simulated(out):
+            raise SimulationError(
+                f"output folder {out} is not an earlier simulation's output (no */sim_stats.json): "
+                "--overwrite only replaces those"
+            )
     ancestor = out.absolute().parent
     while not ancestor.exists():
         ancestor = ancestor.parent
@@ -355,12 +363,13 @@ def simulate(
 ) -> Path:
     """Simulate ``scenes`` scenes into a new nuScenes data root ``out``; returns the version folder."""
     from ..core.progress import progress_bar
+    from ..core.workers import make_temp_dir, worker_pool
 
     out = Path(out)
     _check_args(out, version, scenes, seed, workers, overwrite)
     cfg = config or SimConfig()
     out.absolute().parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.absolute().parent))
+    tmp = make_temp_dir(out.absolute().parent, out.name)
     try:
         (tmp / "samples" / LIDAR_CHANNEL).mkdir(parents=True)
         (tmp / "maps").mkdir()
@@ -373,7 +382,7 @@ def simulate(
                 results.append(_run_scene(j))
                 bar.update()
         else:
-            with ProcessPoolExecutor(n_workers, mp_context=get_context("fork")) as pool:
+            with worker_pool(n_workers) as pool:
                 for r in pool.map(_run_scene, jobs):
                     results.append(r)
                     bar.update()

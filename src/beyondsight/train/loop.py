@@ -28,21 +28,13 @@ import numpy as np
 import torch
 from torch import nn
 
+from ..core.ablations import ABLATIONS
 from ..core.errors import BeyondSightError
 from ..model.anchors import kmeans_anchors, kmeans_trajectories
 from ..model.batch import Batch
 from ..model.beyondsight import build_model
 from ..model.instance_bank import with_assignment
 from .dataset import Frame, SceneDataset
-
-#: ablation name -> model switches (paper Table "Ablation study"; all off is SparseDrive).
-ABLATIONS: dict[str, dict[str, bool]] = {
-    "baseline": dict(temporal_prior=False, posterior_fusion=False, unobs_supervision=False, observability_head=False),
-    "prior": dict(temporal_prior=True, posterior_fusion=False, unobs_supervision=False, observability_head=False),
-    "prior-fusion": dict(temporal_prior=True, posterior_fusion=True, unobs_supervision=False, observability_head=False),
-    "prior-fusion-unobs": dict(temporal_prior=True, posterior_fusion=True, unobs_supervision=True, observability_head=False),
-    "beyondsight": dict(temporal_prior=True, posterior_fusion=True, unobs_supervision=True, observability_head=True),
-}  # fmt: skip
 
 
 @dataclass

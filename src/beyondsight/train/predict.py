@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from ..core.classes import DETECTION_NAMES
+from ..core.errors import BeyondSightError
 from ..core.geometry import yaw_to_quaternion
 from ..core.io import write_text_atomic
 from .dataset import Frame, SceneDataset
@@ -125,5 +126,13 @@ def predict(
 
 
 def write_results(results: dict, out: str | os.PathLike[str]) -> Path:
-    """Write results.json atomically."""
-    return write_text_atomic(out, json.dumps(results))
+    """Write results.json atomically, as strict JSON: a model that output NaN or infinity (e.g.
+    diverged weights) is a one-line error naming the file, not a file of ``NaN`` literals that
+    other tools cannot read."""
+    try:
+        text = json.dumps(results, allow_nan=False)
+    except ValueError:
+        raise BeyondSightError(
+            f"{out}: the model output NaN or infinite values (diverged or broken weights?); nothing written"
+        ) from None
+    return write_text_atomic(out, text)

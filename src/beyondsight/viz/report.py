@@ -235,7 +235,9 @@ def _occlusion(metrics: dict[str, dict]) -> str:
 def _quality(quality: dict) -> str:
     truth = {(r["section"], r["row"]): r for r in quality.get("truth", [])}
 
-    def cells(mm):
+    def cells(mm, row=""):
+        if row == "Zero-point":
+            return ["as annotated"] * 3  # the dataset's own boxes: no reconstruction error
         if not mm:
             return ["–", "–", "–"]
         return [f"{mm['l2_mean']:.2f} / {mm['l2_p90']:.2f}", f"{mm['iou_mean']:.2f} / {mm['iou_p10']:.2f}",
@@ -246,14 +248,15 @@ def _quality(quality: dict) -> str:
         t = truth.get((r["section"], r["row"]))
         rows.append(
             [r["row"], f"{r['labels']:.2f}"]
-            + cells(r["metrics"])
-            + (cells(t["metrics"] if t else None) if truth else [])
+            + cells(r["metrics"], r["row"])
+            + (cells(t["metrics"] if t else None, r["row"]) if truth else [])
         )
     header = ["Label subset", "Labels", "L2 (m) µ / P90", "BEV IoU µ / P10", "Hit <2m / <1m"]
     if truth:
         header += ["truth: L2 µ / P90", "truth: IoU µ / P10", "truth: Hit <2m / <1m"]
     return _table("Label quality (holdout reconstruction; and the generated labels against the true hidden states)", header, rows,
-                  f"{quality['n_experiments']} holdout experiments; prevalence weights cover {quality['coverage']:.1%} of the generated labels.")  # fmt: skip
+                  f"{quality['n_experiments']} holdout experiments; prevalence weights cover {quality['coverage']:.1%} of the generated labels. "
+                  "µ: weighted mean, P90 / P10: weighted percentiles; a mean above P90 is a heavy tail (turning actors).")  # fmt: skip
 
 
 def _coefficients(tol: dict) -> str:
@@ -334,26 +337,38 @@ def qualitative(work: Path, gt: dict, out: Path) -> tuple[Path, bool] | None:
         sz = np.array([r["size"] for r in recs], dtype=np.float64)
         return np.column_stack([c * dx - sn * dy, sn * dx + c * dy, t[:, 2], sz, yaw])
 
-    fig, axes = plt.subplots(1, 2, figsize=(10, 5))
-    for ax, (name, title) in zip(
-        axes, (("baseline-permanence", "SparseDrive baseline"), ("beyondsight", "BeyondSight")), strict=True
-    ):
-        gt_boxes = boxes(s["boxes"])
-        for corners, b in zip(box_corners_bev(gt_boxes), s["boxes"], strict=True):
-            poly = np.vstack([corners, corners[:1]])
-            ax.plot(poly[:, 0], poly[:, 1], color="#2ca02c" if b["observable"] else "#d62728",
-                    ls="-" if b["observable"] else "--", lw=1.2 if b is not target else 2.5)  # fmt: skip
-        preds = [p for p in res[name].get(tok, []) if p["detection_score"] >= 0.3]
-        for corners in box_corners_bev(boxes(preds)):
-            poly = np.vstack([corners, corners[:1]])
-            ax.plot(poly[:, 0], poly[:, 1], color="#1f77b4", lw=1.0)
-        ax.add_patch(plt.Rectangle((-2.04, -0.93), 4.08, 1.85, color="k"))
-        ax.set_xlim(-40, 40)
-        ax.set_ylim(-40, 40)
-        ax.set_aspect("equal")
-        ax.set_title(f"{title}: predictions (score >= 0.3) in blue", fontsize=9)
-    fig.suptitle(f"sample {tok[:8]}: GT observable green, unobservable red dashed (the thick one hidden for "
-                 f"{target['unobs_duration']:.1f} s)", fontsize=9)  # fmt: skip
+    titles = {"baseline-permanence": "SparseDrive " + ("(standard annotations)" if base_std.exists() else "(permanence annotations)"),
+              "beyondsight": "BeyondSight"}  # fmt: skip
+    target_xy = boxes([target])[0, :2]
+    gt_boxes = boxes(s["boxes"])
+    fig, axes = plt.subplots(2, 2, figsize=(10, 10), gridspec_kw={"height_ratios": [1, 1]})
+    for col, name in enumerate(("baseline-permanence", "beyondsight")):
+        preds = res[name].get(tok, [])
+        for row, (half, min_score) in enumerate(((40.0, 0.3), (8.0, 0.05))):
+            ax = axes[row, col]
+            for corners, b in zip(box_corners_bev(gt_boxes), s["boxes"], strict=True):
+                poly = np.vstack([corners, corners[:1]])
+                ax.plot(poly[:, 0], poly[:, 1], color="#2ca02c" if b["observable"] else "#d62728",
+                        ls="-" if b["observable"] else "--", lw=1.2 if b is not target else 2.5)  # fmt: skip
+            shown = [p for p in preds if p["detection_score"] >= min_score]
+            pb = boxes(shown)
+            for corners, p, xy in zip(box_corners_bev(pb), shown, pb[:, :2], strict=True):
+                poly = np.vstack([corners, corners[:1]])
+                ax.plot(poly[:, 0], poly[:, 1], color="#1f77b4", lw=1.0)
+                if row == 1 and abs(xy[0] - target_xy[0]) < half and abs(xy[1] - target_xy[1]) < half:
+                    ax.annotate(f"{p['detection_score']:.2f}", xy, fontsize=7, color="#1f77b4")
+            ax.add_patch(plt.Rectangle((-2.04, -0.93), 4.08, 1.85, color="k"))
+            ax.add_patch(
+                plt.Circle(tuple(target_xy), 3.5 if row == 0 else 2.0, fill=False, color="#ff7f0e", lw=2)
+            )
+            centre = (0.0, 0.0) if row == 0 else tuple(target_xy)
+            ax.set_xlim(centre[0] - half, centre[0] + half)
+            ax.set_ylim(centre[1] - half, centre[1] + half)
+            ax.set_aspect("equal")
+            ax.set_title(f"{titles[name]}: predictions (score >= {min_score}) in blue" if row == 0 else
+                         f"{titles[name]}: zoom on the hidden actor (orange circle), scores in blue", fontsize=9)  # fmt: skip
+    fig.suptitle(f"sample {tok[:8]}, ego frame (m): GT observable green, unobservable red dashed; the circled actor "
+                 f"has been hidden for {target['unobs_duration']:.1f} s", fontsize=9)  # fmt: skip
     fig.tight_layout()
     save_figure_atomic(fig, out, dpi=100)
     return out, best_score > 0

@@ -157,7 +157,9 @@ def plot_scene(
         ax.tick_params(labelsize=7)
     handles = [plt.Line2D([], [], color=c, label=p) for p, c in PROVENANCE_COLORS.items()]
     handles.append(plt.Line2D([], [], color=HIDDEN_COLOR, ls="--", label="hidden truth (not annotated)"))
-    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=8, frameon=False)
-    fig.tight_layout(rect=(0, 0.04, 1, 1))
+    # the legend gets its own strip below the axes and their tick labels
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=8, frameon=False,
+               bbox_to_anchor=(0.5, 0.0))  # fmt: skip
     out = save_figure_atomic(fig, out)
     return out
