@@ -73,3 +73,35 @@ def test_unknown_ignore_rule_is_refused_by_the_parser() -> None:
     with pytest.raises(SystemExit) as e:
         main(["evaluate", "--gt", "g", "--results", "r", "--out", "o", "--ignore-rule", "some"])
     assert e.value.code == 2
+
+
+def test_hostile_json_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    res = tmp_path / "res.json"
+    res.write_text(json.dumps({"meta": {}, "results": {"s0": []}}))
+    for name, text in (
+        ("deep.json", "[" * 100_000 + "]" * 100_000),
+        ("long.json", '{"a": ' + "9" * 5000 + "}"),
+    ):
+        (tmp_path / name).write_text(text)
+        argv = [
+            "evaluate",
+            "--gt",
+            str(tmp_path / name),
+            "--results",
+            str(res),
+            "--out",
+            str(tmp_path / "m.json"),
+        ]
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and name in err[0]
+    assert not (tmp_path / "m.json").exists()
+
+
+def test_plot_scene_frames_with_step_zero_is_refused() -> None:
+    from beyondsight.core.errors import BeyondSightError
+    from beyondsight.viz.scene import parse_frames
+
+    with pytest.raises(BeyondSightError, match="step != 0"):
+        parse_frames("0:10:0", 20)
+    assert parse_frames("0:10:5", 20) == [0, 5]

@@ -146,7 +146,7 @@ def _run_fit_tolerance(args: argparse.Namespace) -> None:
     from .viz.stats import error_growth
 
     check_output_path(args.out)
-    pairs = tolerance_pairs(args.dataroot, args.version)
+    pairs = tolerance_pairs(args.dataroot, args.version, progress=True)
     result = fit_tolerance_pairs(pairs)
     result["version"] = args.version
     print(format_coefficients(result))

@@ -93,7 +93,9 @@ def _score_job(args: tuple) -> tuple[dict, dict, dict[str, float]]:
             yield step
 
     metrics = _timed(
-        timings, f"evaluate {name}", lambda: evaluate(gt, results, tolerance=tol, progress=announce)
+        timings,
+        f"evaluate {name}",
+        lambda: evaluate(gt, results, tolerance=tol, progress=announce, tracking_progress=True),
     )
     print(f"[demo] persistence bound {name} ...", flush=True)
     bounds = _timed(timings, f"persistence bound {name}", lambda: persistence_bounds(gt, results, tol))
@@ -233,7 +235,7 @@ def demo(
     log(format_stats(perm_stats))
     quality = timed("validate", lambda: validate(data, "v1.0-sim"))
     log(format_quality(quality))
-    pairs = timed("fit-tolerance pairs", lambda: tolerance_pairs(data, "v1.0-sim"))
+    pairs = timed("fit-tolerance pairs", lambda: tolerance_pairs(data, "v1.0-sim", progress=True))
     tol = timed("fit-tolerance", lambda: fit_tolerance_pairs(pairs))
     write_tolerance(tol, work / "tolerance.json")
     figs = work / "figures"

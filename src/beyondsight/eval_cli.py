@@ -44,6 +44,7 @@ def _run_evaluate(args: argparse.Namespace) -> None:
             args.subset,
             progress=progress,
             ignore_rule=args.ignore_rule,
+            tracking_progress=True,
         )
     except EvalInputError as e:
         raise BeyondSightError(str(e)) from None

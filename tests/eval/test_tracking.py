@@ -196,6 +196,17 @@ def test_tracking_equals_devkit_tracking_eval(seed: int, monkeypatch: pytest.Mon
                 _close(ours[subset]["label_metrics"][m][c], v, f"{subset} {m} {c}")
 
 
+def test_tracking_progress_counts_the_devkits_classes_and_changes_nothing(
+    capsys: pytest.CaptureFixture,
+) -> None:
+    gt, res = tracking_case(0)
+    quiet = evaluate(gt, res, ZERO_TOL)["tracking"]
+    counted = evaluate(gt, res, ZERO_TOL, tracking_progress=True)["tracking"]
+    assert counted == quiet
+    err = capsys.readouterr().err
+    assert "tracking" in err and "14/14" in err  # 7 classes x 2 subsets, in a log: one line at the end
+
+
 def _perfect(gt: dict[str, Any]) -> dict[str, Any]:
     res: dict[str, Any] = {}
     for tok, rec in gt["samples"].items():

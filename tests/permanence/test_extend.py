@@ -247,4 +247,10 @@ def test_prior_is_trained_once_and_reused(tmp_path: Path) -> None:
     assert logs[0].startswith("forecasting prior: trained") and logs[1].startswith(
         "forecasting prior: reused"
     )
-    assert list((tmp_path / ".beyondsight").glob("forecast-prior-v1.0-hand.npz"))
+    cache = tmp_path / ".beyondsight" / "forecast-prior-v1.0-hand.npz"
+    assert cache.exists()
+    # a truncated cache (a crash while copying, a full disk) is retrained, not a traceback
+    cache.write_bytes(cache.read_bytes()[:100])
+    logs.clear()
+    extend(tmp_path, "v1.0-hand", workers=1, log=logs.append)
+    assert logs[0].startswith("forecasting prior: trained")

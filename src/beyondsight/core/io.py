@@ -9,6 +9,25 @@ from pathlib import Path
 from typing import Any
 
 
+def read_json(path: str | os.PathLike[str], what: str = "") -> Any:
+    """The JSON content of ``path``; a missing, unreadable, truncated or hostile file (invalid JSON,
+    nesting too deep, an integer too long to parse) is a one-line `BeyondSightError` naming it."""
+    from .errors import BeyondSightError
+
+    label = f"{what} {os.fspath(path)}" if what else os.fspath(path)
+    try:
+        with open(path, encoding="utf-8") as f:
+            return json.load(f)
+    except OSError as e:
+        raise BeyondSightError(f"{label}: cannot read: {e.strerror or e}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise BeyondSightError(f"{label}: not valid JSON ({' '.join(str(e).split())})") from None
+    except RecursionError:
+        raise BeyondSightError(f"{label}: JSON nested too deeply") from None
+    except ValueError as e:  # e.g. an integer longer than Python's digit limit
+        raise BeyondSightError(f"{label}: unreadable JSON value ({' '.join(str(e).split())[:120]})") from None
+
+
 def check_output_path(path: str | os.PathLike[str], what: str = "--out") -> Path:
     """``path`` as a `Path` if a file can be written there, else a one-line `BeyondSightError` naming
     it: checked before the work starts, so a bad ``--out`` fails in a second, not after the work."""

@@ -18,7 +18,6 @@ result is JSON-ready: NaN and infinities become ``None`` (``null``), NumPy scala
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from collections.abc import Callable, Iterator, Mapping
@@ -34,7 +33,7 @@ from beyondsight.eval.detection import (
     evaluate_subsets,
     subset_specs,
 )
-from beyondsight.eval.inputs import EvalInputError, load_gt, load_results
+from beyondsight.eval.inputs import EvalInputError, _read_json, load_gt, load_results
 from beyondsight.eval.motion import MOTION_CLASSES, evaluate_motion, gt_futures, has_trajectories
 from beyondsight.eval.occlusion import BUCKETS, evaluate_occlusion
 from beyondsight.eval.planning import (
@@ -54,19 +53,6 @@ from beyondsight.eval.tracking import (
 )
 
 EVAL_SUBSETS: tuple[str, ...] = ("high-occlusion",)
-
-
-def _read(obj: Mapping[str, Any] | str | os.PathLike[str], what: str) -> Mapping[str, Any]:
-    if isinstance(obj, Mapping):
-        return obj
-    try:
-        with open(obj, encoding="utf-8") as f:
-            data = json.load(f)
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise EvalInputError(f"{what}: cannot read {os.fspath(obj)!r}: {e}".replace("\n", " ")) from None
-    if not isinstance(data, Mapping):
-        raise EvalInputError(f"{what}: top level must be an object")
-    return data
 
 
 def json_safe(obj: Any) -> Any:
@@ -94,17 +80,19 @@ def evaluate(
     subset: str | None = None,
     progress: Callable[[Iterator[str]], Iterator[str]] | None = None,
     ignore_rule: str = DEFAULT_IGNORE_RULE,
+    tracking_progress: bool = False,
 ) -> dict[str, Any]:
     """metrics.json content from gt.json and results.json (paths or loaded dicts); see the module
     docstring. ``subset``: None or ``"high-occlusion"`` (planning also on those samples).
-    ``ignore_rule``: "any" (the paper's, default) or "one-to-one" (stricter, earlier releases).
+    ``ignore_rule``: "any" (the paper's, default) or "one-to-one" (stricter, earlier releases);
+    ``tracking_progress``: progress over the devkit's tracking accumulation (minutes on a val split).
     ``progress``: wraps the iterator of step names (e.g. ``tqdm``); None is silent.
     Bad input raises `EvalInputError` (one line)."""
     if subset is not None and subset not in EVAL_SUBSETS:
         raise EvalInputError(f"unknown subset {subset!r}; known: {', '.join(EVAL_SUBSETS)}")
     check_ignore_rule(ignore_rule)
-    gt_raw = _read(gt, "gt")
-    res_raw = _read(results, "results")
+    gt_raw = _read_json(gt, "gt")
+    res_raw = _read_json(results, "results")
     coefficients = normalize_tolerance(tolerance)
     g = load_gt(gt_raw, None if isinstance(gt, Mapping) else os.fspath(gt))
     p = load_results(res_raw, g, None if isinstance(results, Mapping) else os.fspath(results))
@@ -146,7 +134,7 @@ def evaluate(
             out["occlusion"] = evaluate_occlusion(g, p, res_raw, coefficients, ignore_rule)
         elif step == "tracking":
             out["tracking"] = evaluate_tracking(
-                g, p, timeline, track_ids, prediction_tracking_scores(res_raw, p)
+                g, p, timeline, track_ids, prediction_tracking_scores(res_raw, p), progress=tracking_progress
             )
         elif step == "motion":
             out["motion"] = evaluate_motion(g, p, gt_raw, res_raw, coefficients, ignore_rule=ignore_rule)

@@ -140,13 +140,21 @@ class GroundTruth:
 
 
 def _read_json(obj: Mapping[str, Any] | str | os.PathLike[str], what: str) -> Mapping[str, Any]:
+    """A JSON object from a path (or ``obj`` itself when already loaded); any unreadable, invalid or
+    hostile file (deep nesting, huge integers) is a one-line `EvalInputError` naming it."""
     if isinstance(obj, Mapping):
         return obj
     try:
         with open(obj, encoding="utf-8") as f:
             data = json.load(f)
-    except (OSError, json.JSONDecodeError) as e:
-        raise EvalInputError(f"{what}: cannot read {os.fspath(obj)!r}: {e}") from None
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise EvalInputError(f"{what}: cannot read {os.fspath(obj)!r}: {' '.join(str(e).split())}") from None
+    except RecursionError:
+        raise EvalInputError(f"{what}: cannot read {os.fspath(obj)!r}: JSON nested too deeply") from None
+    except ValueError as e:  # e.g. an integer longer than Python's digit limit
+        raise EvalInputError(
+            f"{what}: cannot read {os.fspath(obj)!r}: {' '.join(str(e).split())[:120]}"
+        ) from None
     if not isinstance(data, Mapping):
         raise EvalInputError(f"{what}: top level must be an object")
     return data

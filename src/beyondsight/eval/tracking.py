@@ -231,10 +231,14 @@ def _tracks(
 
 
 def run_devkit_tracking(
-    tracks_gt: Mapping[str, Mapping[int, list[Any]]], tracks_pred: Mapping[str, Mapping[int, list[Any]]]
+    tracks_gt: Mapping[str, Mapping[int, list[Any]]],
+    tracks_pred: Mapping[str, Mapping[int, list[Any]]],
+    progress: Any = None,
 ) -> dict[str, Any]:
     """`TrackingEval.evaluate` of the devkit on ready-made tracks; returns the serialised summary
-    without ``cfg`` and ``eval_time``."""
+    without ``cfg`` and ``eval_time``. ``progress``: a bar whose ``update()`` is called once per
+    class as the devkit finishes it (None: silent)."""
+    import nuscenes.eval.tracking.evaluate as devkit_evaluate
     from nuscenes.eval.tracking.evaluate import TrackingEval
 
     ev = TrackingEval.__new__(TrackingEval)
@@ -244,7 +248,23 @@ def run_devkit_tracking(
     ev.verbose = False
     ev.output_dir = None
     ev.render_classes = None
-    metrics, _ = ev.evaluate()
+    if progress is None:
+        metrics, _ = ev.evaluate()
+    else:
+        # the devkit builds one TrackingEvaluation per class and accumulates it: count those calls
+        original = devkit_evaluate.TrackingEvaluation
+
+        class Counted(original):  # type: ignore[misc, valid-type]
+            def accumulate(self):
+                out = super().accumulate()
+                progress.update()
+                return out
+
+        devkit_evaluate.TrackingEvaluation = Counted
+        try:
+            metrics, _ = ev.evaluate()
+        finally:
+            devkit_evaluate.TrackingEvaluation = original
     summary = metrics.serialize()
     out = {m: summary[m] for m in TRACKING_METRICS}
     out["label_metrics"] = summary["label_metrics"]
@@ -258,13 +278,17 @@ def evaluate_tracking(
     track_ids: Sequence[str | None],
     tracking_scores: npt.NDArray[np.float64] | None = None,
     subsets: Sequence[str] = TRACKING_SUBSETS,
+    progress: bool = False,
 ) -> dict[str, dict[str, Any]]:
     """Tracking metrics per subset (see the module docstring): ``{subset: {"amota", "amotp",
     "recall", "ids", ..., "label_metrics": {metric: {class: value}}}}``.
 
     ``track_ids`` (P,) the predictions' tracking ids in file order (None: not tracked),
-    ``tracking_scores`` (P,) their scores (None: ``detection_score``).
+    ``tracking_scores`` (P,) their scores (None: ``detection_score``); ``progress``: a bar (or
+    periodic lines in a log) over the devkit's per-class accumulations, the slow part.
     """
+    from beyondsight.core.progress import progress_bar
+
     unknown = [s for s in subsets if s not in TRACKING_SUBSETS]
     if unknown:
         raise ValueError(f"unknown tracking subset {unknown[0]!r}; known: {', '.join(TRACKING_SUBSETS)}")
@@ -288,9 +312,11 @@ def evaluate_tracking(
     pred_tracks = _tracks(gt, timeline, preds, p_keep, p_ids, scores[p_keep])
     g_base = devkit_filter(b, gt.bike_racks) & tracking_cls[b.detection_class]
     out: dict[str, dict[str, Any]] = {}
+    bar = progress_bar(len(subsets) * len(TRACKING_NAMES), "tracking", "class", progress)
     for s in subsets:
         g_keep = np.flatnonzero(g_base & (b.num_pts != 0) if s == "nuscenes" else g_base)
         gt_tracks = _tracks(gt, timeline, b, g_keep, b.instance_token[g_keep].tolist(), None)
         # the devkit's accumulation mutates nothing, but keep the subsets independent anyway
-        out[s] = run_devkit_tracking(gt_tracks, pred_tracks)
+        out[s] = run_devkit_tracking(gt_tracks, pred_tracks, bar if progress else None)
+    bar.close()
     return out

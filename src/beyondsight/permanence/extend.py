@@ -26,6 +26,7 @@ from __future__ import annotations
 import json
 import os
 import time
+import zipfile
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -40,6 +41,7 @@ from ..core.geometry import NDArrayFloat, wrap_angle, yaw_to_quaternion
 from ..core.tracks import Track
 from ..nuscenes.reader import load_nuscenes, load_splits, load_tracks, tables_of
 from ..nuscenes.schema import make_token
+from ..nuscenes.sim_truth import read_sim_truth
 from ..nuscenes.writer import finalize_instances, validate_tables, write_version
 from . import forecast as F
 from .ctra import interpolate
@@ -458,8 +460,8 @@ def prior_for(
             prior = F.ForecastPrior.load(path)
             if prior.meta.get("key") == key:
                 return prior, f"reused {path}"
-        except (OSError, ValueError, KeyError):
-            pass  # a stale or broken cache is simply retrained
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+            pass  # a stale or broken (e.g. truncated) cache is simply retrained
     prior = train_prior(works, train)
     prior.meta["key"] = key
     prior.save(path)
@@ -592,7 +594,7 @@ def _truth_report(path: Path, rows: list[tuple]) -> dict | None:
     if not path.exists():
         return None
     truth = {}
-    for r in json.loads(path.read_text()):
+    for r in read_sim_truth(path):
         truth[(r["sample_token"], r["instance_token"])] = r
     errs: dict[str, list[float]] = {"interpolated": [], "extrapolated": []}
     far = {"ours": [], "cv": [], "ours_prior": [], "cv_prior": []}

@@ -37,6 +37,7 @@ from ..core.classes import LABEL_GROUP, TOLERANCE_GROUP
 from ..core.errors import BeyondSightError
 from ..core.geometry import NDArrayFloat, bev_iou, quaternion_to_yaw
 from ..nuscenes.reader import load_nuscenes, load_splits, load_tracks
+from ..nuscenes.sim_truth import read_sim_truth
 from . import forecast as F
 from .extend import (
     SUFFIX,
@@ -230,8 +231,12 @@ def holdout(
     scenes: set[str] | None = None,
     all_anchors: bool = False,
     seed: int = 0,
+    progress: bool = False,
 ):
-    """Run the masking experiments; returns their rows, the scene works and the prior."""
+    """Run the masking experiments; returns their rows, the scene works and the prior.
+    ``progress``: a progress bar (or periodic lines in a log) over the scenes."""
+    from ..core.progress import progress_bar
+
     dataroot = Path(dataroot)
     nusc = load_nuscenes(dataroot, version)
     tracks = load_tracks(nusc)
@@ -244,15 +249,19 @@ def holdout(
         scenes = val or {w.name for w in works}
     rng = np.random.default_rng(seed)
     rows = _Rows()
-    for w in works:
-        if w.name in scenes:
-            _experiments_scene(w, prior, rng, rows, all_anchors)
+    chosen = [w for w in works if w.name in scenes]
+    bar = progress_bar(len(chosen), "masking experiments", "scene", progress)
+    for w in chosen:
+        _experiments_scene(w, prior, rng, rows, all_anchors)
+        bar.update()
+    bar.close()
     return rows.arrays(), works, prior
 
 
-def tolerance_pairs(dataroot: str | os.PathLike[str], version: str) -> Pairs:
+def tolerance_pairs(dataroot: str | os.PathLike[str], version: str, progress: bool = False) -> Pairs:
     """Extrapolated box-horizon pairs from every observable anchor of every scene (see `tolerance`)."""
-    rows, _, _ = holdout(dataroot, version, scenes=_all_scene_names(dataroot, version), all_anchors=True)
+    scenes = _all_scene_names(dataroot, version)
+    rows, _, _ = holdout(dataroot, version, scenes=scenes, all_anchors=True, progress=progress)
     if not len(rows.get("error", [])):
         return Pairs(*(np.zeros(0),) * 3, np.zeros(0, dtype=object), np.zeros(0))
     ex = rows["provenance"] == "extrapolated"
@@ -288,7 +297,7 @@ def generated_labels(
     truth_path = Path(dataroot) / version / "sim_truth.json"
     tmap = {}
     if truth and truth_path.exists():
-        tmap = {(r["sample_token"], r["instance_token"]): r for r in json.loads(truth_path.read_text())}
+        tmap = {(r["sample_token"], r["instance_token"]): r for r in read_sim_truth(truth_path)}
     rows = _Rows()
     for trs in tracks.values():
         for tr in trs:

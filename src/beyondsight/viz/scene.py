@@ -37,6 +37,8 @@ def parse_frames(spec: str | None, n: int) -> list[int]:
         parts = [int(p) if p else None for p in spec.split(":")]
     except ValueError:
         raise BeyondSightError(f"--frames must look like a:b or a:b:step, got {spec!r}") from None
+    if len(parts) > 3 or (len(parts) == 3 and parts[2] == 0):
+        raise BeyondSightError(f"--frames must look like a:b or a:b:step with step != 0, got {spec!r}")
     if len(parts) == 1:
         idx = [parts[0]] if parts[0] is not None and 0 <= parts[0] < n else []
     else:
@@ -108,7 +110,9 @@ def plot_scene(
     truth_path = dataroot / version / "sim_truth.json"
     truth: dict[str, list[dict]] = {}
     if truth_path.exists():
-        for r in json.loads(truth_path.read_text()):
+        from ..nuscenes.sim_truth import read_sim_truth
+
+        for r in read_sim_truth(truth_path):
             if not r["released"] and r["in_scene"]:
                 truth.setdefault(r["sample_token"], []).append(r)
     town = _load_map(dataroot, nusc, sc)
