@@ -105,3 +105,15 @@ def test_plot_scene_frames_with_step_zero_is_refused() -> None:
     with pytest.raises(BeyondSightError, match="step != 0"):
         parse_frames("0:10:0", 20)
     assert parse_frames("0:10:5", 20) == [0, 5]
+
+
+def test_every_option_has_a_help_text_and_shows_its_default() -> None:
+    import argparse
+
+    from beyondsight.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    for name, parser in sub.choices.items():
+        for action in parser._actions:
+            assert action.help, f"{name} {action.option_strings}"
+        assert "(default:" in parser.format_help(), name

@@ -273,6 +273,35 @@ def _run_demo(args: argparse.Namespace) -> None:
     demo(args.work_dir, cfg, retrain=args.retrain, allow_training=args.allow_training)
 
 
+#: help of the options every command shares, by destination
+_COMMON_HELP = {
+    "dataroot": "nuScenes data root (holds VERSION/, samples/, sweeps/, maps/)",
+    "version": "version folder under the data root, e.g. v1.0-sim or v1.0-trainval",
+    "scenes": "number of scenes to simulate",
+    "seed": "random seed",
+    "split": "scene split (splits.json, else the devkit's official splits, e.g. val, mini_val)",
+    "ablation": "which model: the SparseDrive baseline, an ablation row, or BeyondSight",
+    "work_dir": "folder for checkpoints, logs and outputs (created; reused to resume)",
+    "batch_size": "samples (parallel streams) per step",
+    "stage1_epochs": "epochs of stage 1 (detection)",
+    "stage2_epochs": "epochs of stage 2 (motion and planning)",
+    "device": "auto, cpu or cuda[:N]",
+    "checkpoint": "model.pt written by `beyondsight train`",
+    "out": "file to write",
+}
+
+
+def _document(parser: argparse.ArgumentParser) -> None:
+    """Every option gets a help text and shows its default in ``--help``."""
+    subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    for sub in subs:
+        for sp in sub.choices.values():
+            sp.formatter_class = argparse.ArgumentDefaultsHelpFormatter
+            for action in sp._actions:
+                if action.help is None and action.dest in _COMMON_HELP:
+                    action.help = _COMMON_HELP[action.dest]
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="beyondsight", description=__doc__)
     parser.add_argument("--version", action="version", version=f"beyondsight {_package_version()}")
@@ -287,6 +316,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_predict(sub)
     _add_demo(sub)
     add_eval_commands(sub)
+    _document(parser)
     return parser
 
 

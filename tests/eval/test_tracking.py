@@ -199,7 +199,7 @@ def test_tracking_equals_devkit_tracking_eval(seed: int, monkeypatch: pytest.Mon
 def test_tracking_progress_counts_the_devkits_classes_and_changes_nothing(
     capsys: pytest.CaptureFixture,
 ) -> None:
-    gt, res = tracking_case(0)
+    gt, res = tracking_case(5, n_frames=6, n_inst=3)
     quiet = evaluate(gt, res, ZERO_TOL)["tracking"]
     counted = evaluate(gt, res, ZERO_TOL, tracking_progress=True)["tracking"]
     assert counted == quiet

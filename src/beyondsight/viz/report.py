@@ -366,7 +366,7 @@ def qualitative(work: Path, gt: dict, out: Path) -> tuple[Path, bool] | None:
             ax.set_ylim(centre[1] - half, centre[1] + half)
             ax.set_aspect("equal")
             ax.set_title(f"{titles[name]}: predictions (score >= {min_score}) in blue" if row == 0 else
-                         f"{titles[name]}: zoom on the hidden actor (orange circle), scores in blue", fontsize=9)  # fmt: skip
+                         "zoom on the circled hidden actor; prediction scores in blue", fontsize=9)  # fmt: skip
     fig.suptitle(f"sample {tok[:8]}, ego frame (m): GT observable green, unobservable red dashed; the circled actor "
                  f"has been hidden for {target['unobs_duration']:.1f} s", fontsize=9)  # fmt: skip
     fig.tight_layout()
