@@ -122,8 +122,8 @@ def run(
     flops = None
     top = ""
     try:
-        for i in range(warmup + steps):
-            timers.on = i >= warmup
+        for i in range(warmup + steps + (1 if profile else 0)):
+            timers.on = warmup <= i < warmup + steps  # the profiled step (last) is not timed
             t0 = time.perf_counter()
             with timers.part("data"):
                 frames = [ds.frame(si, k) for si, k in schedule[i % len(schedule)]]
@@ -137,7 +137,7 @@ def run(
 
                 counter = FlopCounterMode(display=False)
             prof = None
-            if profile and i == warmup:
+            if profile and i == warmup + steps:
                 prof = torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU])
             with counter or contextlib.nullcontext(), prof or contextlib.nullcontext():
                 with timers.part("forward"):
