@@ -234,12 +234,18 @@ def run_devkit_tracking(
     tracks_gt: Mapping[str, Mapping[int, list[Any]]],
     tracks_pred: Mapping[str, Mapping[int, list[Any]]],
     progress: Any = None,
+    reference: bool = False,
 ) -> dict[str, Any]:
     """`TrackingEval.evaluate` of the devkit on ready-made tracks; returns the serialised summary
     without ``cfg`` and ``eval_time``. ``progress``: a bar whose ``update()`` is called once per
-    class as the devkit finishes it (None: silent)."""
+    class as the devkit finishes it (None: silent). ``reference``: the devkit exactly as shipped,
+    without the faster per-track metrics (same numbers, for tests and timing)."""
+    import nuscenes.eval.tracking.algo as devkit_algo
     import nuscenes.eval.tracking.evaluate as devkit_evaluate
+    import sklearn
     from nuscenes.eval.tracking.evaluate import TrackingEval
+
+    from beyondsight.eval.tracking_metrics import create_motmetrics
 
     ev = TrackingEval.__new__(TrackingEval)
     ev.cfg = _devkit_config()
@@ -248,6 +254,26 @@ def run_devkit_tracking(
     ev.verbose = False
     ev.output_dir = None
     ev.render_classes = None
+    # the same computation, faster: the three per-track metrics vectorised (`tracking_metrics`) and
+    # scikit-learn's argument checks of its distance function skipped (finite 2-D arrays by construction)
+    if reference:
+        metrics = _evaluate_counted(ev, devkit_evaluate, progress)
+    else:
+        devkit_create = devkit_algo.create_motmetrics
+        devkit_algo.create_motmetrics = create_motmetrics
+        try:
+            with sklearn.config_context(skip_parameter_validation=True, assume_finite=True):
+                metrics = _evaluate_counted(ev, devkit_evaluate, progress)
+        finally:
+            devkit_algo.create_motmetrics = devkit_create
+    summary = metrics.serialize()
+    out = {m: summary[m] for m in TRACKING_METRICS}
+    out["label_metrics"] = summary["label_metrics"]
+    return out
+
+
+def _evaluate_counted(ev: Any, devkit_evaluate: Any, progress: Any) -> Any:
+    """``ev.evaluate()``, calling ``progress.update()`` once per class (None: no counting)."""
     if progress is None:
         metrics, _ = ev.evaluate()
     else:
@@ -265,10 +291,7 @@ def run_devkit_tracking(
             metrics, _ = ev.evaluate()
         finally:
             devkit_evaluate.TrackingEvaluation = original
-    summary = metrics.serialize()
-    out = {m: summary[m] for m in TRACKING_METRICS}
-    out["label_metrics"] = summary["label_metrics"]
-    return out
+    return metrics
 
 
 def evaluate_tracking(
