@@ -102,36 +102,19 @@ def test_a_truncated_sim_truth_is_one_line(tmp_path: Path, capsys: pytest.Captur
     build_version(tmp_path, {"s0": (10, [car(moving([0, 1, 2, 3, 7, 8, 9]))]), "s1": (4, [])})
     extend(tmp_path, "v1.0-hand", workers=1)
     truth = tmp_path / "v1.0-hand" / "sim_truth.json"
+    argv = [
+        "validate",
+        "--dataroot",
+        str(tmp_path),
+        "--version",
+        "v1.0-hand",
+        "--out",
+        str(tmp_path / "q.json"),
+    ]
     truth.write_text('[{"sample_token": "a", "instance_token": "b", "transl')
-    assert (
-        main(
-            [
-                "validate",
-                "--dataroot",
-                str(tmp_path),
-                "--version",
-                "v1.0-hand",
-                "--out",
-                str(tmp_path / "q.json"),
-            ]
-        )
-        == 2
-    )
+    assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and str(truth) in err[0] and "not valid JSON" in err[0]
     truth.write_text('[{"sample_token": "a", "instance_token": "b"}]')
-    assert (
-        main(
-            [
-                "validate",
-                "--dataroot",
-                str(tmp_path),
-                "--version",
-                "v1.0-hand",
-                "--out",
-                str(tmp_path / "q.json"),
-            ]
-        )
-        == 2
-    )
+    assert main(argv) == 2
     assert "record #0: field 'translation': missing" in capsys.readouterr().err
