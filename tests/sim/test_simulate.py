@@ -167,6 +167,15 @@ def test_overwrite_replaces_an_earlier_simulation_only(tmp_path: Path) -> None:
     assert [p.name for p in tmp_path.iterdir()] == ["out"]  # no temp or old folders left behind
 
 
+def test_a_symlinked_output_is_refused_and_nothing_is_left_behind(tmp_path: Path) -> None:
+    real = tmp_path / "real"
+    real.mkdir()
+    (tmp_path / "link").symlink_to(real)
+    with pytest.raises(SimulationError, match="symbolic link"):
+        simulate(tmp_path / "link", scenes=1, workers=1, overwrite=True)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["link", "real"]
+
+
 def test_a_file_in_the_way_is_refused(tmp_path: Path) -> None:
     (tmp_path / "file").write_text("x")
     with pytest.raises(SimulationError, match="is not a folder"):

@@ -328,6 +328,10 @@ def _check_args(
         raise SimulationError(f"--workers must be positive, got {workers}")
     if not version or "/" in version:
         raise SimulationError(f"invalid version name {version!r}")
+    if out.is_symlink():
+        raise SimulationError(
+            f"output {out} is a symbolic link: give the folder it points to ({out.resolve()})"
+        )
     if out.exists() and not out.is_dir():
         raise SimulationError(f"output {out} exists and is not a folder")
     if out.exists() and any(out.iterdir()):
