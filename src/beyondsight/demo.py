@@ -69,7 +69,7 @@ def _score_job(args: tuple) -> tuple[dict, dict, dict[str, float]]:
     from .eval.persistence_bound import persistence_bounds
     from .train.predict import predict, write_results
 
-    name, out_dir, data, gt, tol = args
+    name, out_dir, data, gt, tol, inputs_key = args
     out_dir = Path(out_dir)
     timings: dict[str, float] = {}
     res_path = out_dir / "results.json"
@@ -80,7 +80,10 @@ def _score_job(args: tuple) -> tuple[dict, dict, dict[str, float]]:
             lambda: predict(out_dir / "model.pt", data, "v1.0-sim-permanence", "val", progress=True),
         )
         write_results(res, res_path)
-    key = _score_key(gt, tol, res_path)
+    st = res_path.stat()
+    key = hashlib.sha1(
+        (inputs_key + _file_sha1(str(res_path.resolve()), st.st_size, st.st_mtime_ns)).encode()
+    ).hexdigest()
     cached = _cached_scores(out_dir, key)
     if cached is not None:
         print(f"[demo] evaluate {name}: unchanged since the last run, reusing metrics.json", flush=True)
@@ -105,9 +108,9 @@ def _score_job(args: tuple) -> tuple[dict, dict, dict[str, float]]:
     return metrics, bounds, timings
 
 
-def _score_key(gt: dict, tol: dict, results: Path) -> str:
-    """What a model's scores depend on: the evaluation code, the ground truth, the tolerance and
-    the results file (by content)."""
+def _scoring_inputs_key(gt: dict, tol: dict) -> str:
+    """What every model's scores depend on besides its results file: the evaluation code, the
+    ground truth and the tolerance (digested once for all models; `_score_job` adds the results)."""
     from . import eval as eval_package
 
     h = hashlib.sha1()
@@ -115,13 +118,11 @@ def _score_key(gt: dict, tol: dict, results: Path) -> str:
         h.update(src.read_bytes())
     h.update(json.dumps(gt, sort_keys=True).encode())
     h.update(json.dumps(tol, sort_keys=True, default=str).encode())
-    st = results.stat()
-    h.update(_file_sha1(str(results.resolve()), st.st_size, st.st_mtime_ns).encode())
     return h.hexdigest()
 
 
 def _cached_scores(out_dir: Path, key: str) -> tuple[dict, dict] | None:
-    """The metrics and bounds of an earlier run with the same `_score_key`, else None."""
+    """The metrics and bounds of an earlier run with the same score key, else None."""
     paths = [out_dir / n for n in ("score_key.txt", "metrics.json", "persistence_bound.json")]
     if not all(p.exists() for p in paths) or paths[0].read_text().strip() != key:
         return None
@@ -266,15 +267,12 @@ def demo(
             (out_dir / "source.txt").write_text(sources[name] + "\n")
             log(f"[demo] {name}: {sources[name]}")
         else:
-            why = (
-                "--retrain"
-                if retrain
-                else (
-                    "no committed checkpoint"
-                    if fit is None
-                    else f"the committed checkpoint does not fit: {fit.reason}"
-                )
-            )
+            if retrain:
+                why = "--retrain"
+            elif fit is None:
+                why = "no committed checkpoint"
+            else:
+                why = f"the committed checkpoint does not fit: {fit.reason}"
             tc = TrainConfig(ablation=ablation, stage1_epochs=cfg.stage1_epochs, stage2_epochs=cfg.stage2_epochs,
                              max_steps=cfg.max_steps, batch_size=cfg.batch_size, seed=cfg.seed,
                              model_overrides=dict(cfg.model_overrides))  # fmt: skip
@@ -297,7 +295,8 @@ def demo(
             Path(out_dir, "source.txt").unlink(missing_ok=True)
         timed(f"train {len(jobs)} models", lambda: _run_pool(_train_job, jobs, cfg.parallel))
     # scoring is single-threaded per model: one model per core
-    score_jobs = [(name, str(work / name), str(data), gt, tol) for name, _, _ in runs]
+    inputs_key = _scoring_inputs_key(gt, tol)
+    score_jobs = [(name, str(work / name), str(data), gt, tol, inputs_key) for name, _, _ in runs]
     scored = timed(
         f"score {len(runs)} models",
         lambda: _run_pool(_score_job, score_jobs, min(cfg.parallel, os.cpu_count() or 1)),
@@ -447,11 +446,6 @@ def checkpoint_fit(checkpoint: Path, cfg: DemoConfig, data: Path, version: str) 
         f"annotations equal up to {ATOL:g} per float to those it was made for (SHA-1 "
         f"{str(m.get('annotations_sha1'))[:12]}; here {sha[:12]}: float noise between CPUs)",
     )
-
-
-def _matches(checkpoint: Path, cfg: DemoConfig, data: Path, version: str) -> bool:
-    """`checkpoint_fit` as a yes / no."""
-    return checkpoint_fit(checkpoint, cfg, data, version).ok
 
 
 def export_demo_checkpoint(name: str, data: str | os.PathLike[str], trained: str | os.PathLike[str]) -> Path:

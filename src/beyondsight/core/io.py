@@ -21,11 +21,12 @@ def read_json(path: str | os.PathLike[str], what: str = "") -> Any:
     except OSError as e:
         raise BeyondSightError(f"{label}: cannot read: {e.strerror or e}") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise BeyondSightError(f"{label}: not valid JSON ({' '.join(str(e).split())})") from None
+        raise BeyondSightError(f"{label}: cannot read: not valid JSON ({' '.join(str(e).split())})") from None
     except RecursionError:
-        raise BeyondSightError(f"{label}: JSON nested too deeply") from None
+        raise BeyondSightError(f"{label}: cannot read: JSON nested too deeply") from None
     except ValueError as e:  # e.g. an integer longer than Python's digit limit
-        raise BeyondSightError(f"{label}: unreadable JSON value ({' '.join(str(e).split())[:120]})") from None
+        detail = " ".join(str(e).split())[:120]
+        raise BeyondSightError(f"{label}: cannot read: unreadable JSON value ({detail})") from None
 
 
 def check_output_path(path: str | os.PathLike[str], what: str = "--out") -> Path:

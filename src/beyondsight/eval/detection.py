@@ -86,13 +86,6 @@ NDArrayBool = npt.NDArray[np.bool_]
 SUBSETS: Final[tuple[str, ...]] = ("nuscenes", "obs", "unobs", "all")
 
 
-def check_ignore_rule(ignore_rule: str) -> str:
-    """``ignore_rule`` if it is one of `IGNORE_RULES`, else a one-line `EvalInputError`."""
-    if ignore_rule not in IGNORE_RULES:
-        raise EvalInputError(f"unknown ignore rule {ignore_rule!r}; known: {', '.join(IGNORE_RULES)}")
-    return ignore_rule
-
-
 TP_METRICS: Final[tuple[str, ...]] = ("trans_err", "scale_err", "orient_err", "vel_err", "attr_err")
 #: devkit `detection_cvpr_2019`.
 MIN_RECALL: Final[float] = 0.1
@@ -105,6 +98,13 @@ EXCLUDED_TP_METRICS: Final[dict[str, tuple[str, ...]]] = {
     "traffic_cone": ("attr_err", "vel_err", "orient_err"),
     "barrier": ("attr_err", "vel_err"),
 }
+
+
+def check_ignore_rule(ignore_rule: str) -> str:
+    """``ignore_rule`` if it is one of `IGNORE_RULES`, else a one-line `EvalInputError`."""
+    if ignore_rule not in IGNORE_RULES:
+        raise EvalInputError(f"unknown ignore rule {ignore_rule!r}; known: {', '.join(IGNORE_RULES)}")
+    return ignore_rule
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,6 @@ computed with its own floating-point operations (`devkit_yaw`).
 from __future__ import annotations
 
 import array
-import json
 import math
 import os
 from collections.abc import Mapping, Sequence
@@ -43,6 +42,8 @@ import numpy.typing as npt
 
 from beyondsight.core.classes import ATTRIBUTE_NAMES, CLASS_RANGE, DETECTION_NAMES
 from beyondsight.core.constants import MAX_BOXES_PER_SAMPLE
+from beyondsight.core.errors import BeyondSightError
+from beyondsight.core.io import read_json
 
 NDArrayFloat = npt.NDArray[np.float64]
 NDArrayInt = npt.NDArray[np.int64]
@@ -145,16 +146,9 @@ def _read_json(obj: Mapping[str, Any] | str | os.PathLike[str], what: str) -> Ma
     if isinstance(obj, Mapping):
         return obj
     try:
-        with open(obj, encoding="utf-8") as f:
-            data = json.load(f)
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise EvalInputError(f"{what}: cannot read {os.fspath(obj)!r}: {' '.join(str(e).split())}") from None
-    except RecursionError:
-        raise EvalInputError(f"{what}: cannot read {os.fspath(obj)!r}: JSON nested too deeply") from None
-    except ValueError as e:  # e.g. an integer longer than Python's digit limit
-        raise EvalInputError(
-            f"{what}: cannot read {os.fspath(obj)!r}: {' '.join(str(e).split())[:120]}"
-        ) from None
+        data = read_json(obj, what)
+    except BeyondSightError as e:
+        raise EvalInputError(str(e)) from None
     if not isinstance(data, Mapping):
         raise EvalInputError(f"{what}: top level must be an object")
     return data
@@ -426,11 +420,10 @@ def load_gt(
         [(n > 0) if o is None else o for o, n in zip(obs_col, num_pts_col, strict=True)], dtype=bool
     ).reshape(-1)
     prov_col = bx.column("provenance", "observable", required=False)
-    if not PROVENANCES.issuperset(set(map(str, prov_col))) or any(type(v) is not str for v in prov_col):
-        i = next(i for i, v in enumerate(prov_col) if type(v) is not str or v not in PROVENANCES)
-        raise bx.fail(
-            i, "provenance", f"must be one of {', '.join(sorted(PROVENANCES))}, got {prov_col[i]!r}"
-        )
+    bad = next((i for i, v in enumerate(prov_col) if type(v) is not str or v not in PROVENANCES), None)
+    if bad is not None:
+        known = ", ".join(sorted(PROVENANCES))
+        raise bx.fail(bad, "provenance", f"must be one of {known}, got {prov_col[bad]!r}")
     instance = np.empty(len(bx.boxes), dtype=object)
     instance[:] = bx.column("instance_token", "", required=False)
     boxes = GTBoxes(

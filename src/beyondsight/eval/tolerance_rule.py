@@ -21,7 +21,6 @@ missing group, a negative or non-finite coefficient raises `EvalInputError`.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from collections.abc import Mapping, Sequence
@@ -32,6 +31,8 @@ import numpy.typing as npt
 
 from beyondsight.core.classes import DETECTION_NAMES, TOLERANCE_GROUP, TOLERANCE_GROUPS
 from beyondsight.core.constants import PAPER_TOLERANCE
+from beyondsight.core.errors import BeyondSightError
+from beyondsight.core.io import read_json
 from beyondsight.eval.inputs import EvalInputError
 
 NDArrayFloat = npt.NDArray[np.float64]
@@ -45,10 +46,9 @@ def normalize_tolerance(tolerance: Mapping[str, Any] | str | os.PathLike[str] | 
         return {g: tuple(map(float, PAPER_TOLERANCE[g])) for g in TOLERANCE_GROUPS}  # type: ignore[misc]
     if not isinstance(tolerance, Mapping):
         try:
-            with open(tolerance, encoding="utf-8") as f:
-                tolerance = json.load(f)
-        except (OSError, json.JSONDecodeError) as e:
-            raise EvalInputError(f"tolerance: cannot read {os.fspath(tolerance)!r}: {e}") from None
+            tolerance = read_json(tolerance, "tolerance")
+        except BeyondSightError as e:
+            raise EvalInputError(str(e)) from None
         if not isinstance(tolerance, Mapping):
             raise EvalInputError("tolerance: top level must be an object")
     for wrapper in ("coefficients", "groups"):
