@@ -173,20 +173,37 @@ def _finite(obj):
 
 def _add_train(sub: argparse._SubParsersAction) -> None:
     from .core.ablations import ABLATIONS
+    from .train.config import TrainConfig
 
+    d = TrainConfig()
     p = sub.add_parser("train", help="two-stage training of BeyondSight or an ablation (torchrun for DDP)")
-    p.add_argument("--config", default="sim-small", help="model preset (sim-small | nuscenes-r50)")
-    p.add_argument("--ablation", default="beyondsight", choices=sorted(ABLATIONS))
+    p.add_argument("--preset", "--config", dest="preset", default=d.preset,
+                   help="model preset: sim-small | nuscenes-r50 (--config is an alias)")  # fmt: skip
+    p.add_argument("--ablation", default=d.ablation, choices=sorted(ABLATIONS))
     p.add_argument("--dataroot", required=True)
     p.add_argument("--version", required=True)
     p.add_argument("--work-dir", required=True)
-    p.add_argument("--split", default="train")
-    p.add_argument("--batch-size", type=int, default=2)
-    p.add_argument("--stage1-epochs", type=float, default=6.0)
-    p.add_argument("--stage2-epochs", type=float, default=2.0)
+    p.add_argument("--split", default=d.split)
+    p.add_argument("--batch-size", type=int, default=d.batch_size, help="samples (streams) per step and rank")
+    p.add_argument("--stage1-epochs", type=float, default=d.stage1_epochs)
+    p.add_argument("--stage2-epochs", type=float, default=d.stage2_epochs)
+    p.add_argument("--lr", type=float, default=None, metavar="LR",
+                   help=f"peak learning rate of both stages (default: {d.lr_stage1:g} / {d.lr_stage2:g})")  # fmt: skip
+    p.add_argument("--lr-stage1", type=float, default=None, help="peak learning rate of stage 1")
+    p.add_argument("--lr-stage2", type=float, default=None, help="peak learning rate of stage 2")
+    p.add_argument("--warmup", type=int, default=d.warmup_iters,
+                   help="linear warm-up iterations (at most 10 %% of a stage)")  # fmt: skip
+    p.add_argument("--weight-decay", type=float, default=d.weight_decay, help="AdamW weight decay")
+    p.add_argument("--grad-clip", type=float, default=d.grad_clip, help="gradient norm clipping")
+    p.add_argument("--amp", action=argparse.BooleanOptionalAction, default=d.amp,
+                   help="mixed precision (CUDA only)")  # fmt: skip
+    p.add_argument("--threads", type=int, default=None, help="intra-op threads (default: 1 on CPU)")
+    p.add_argument(
+        "--checkpoint-every", type=int, default=d.checkpoint_every, help="steps between checkpoints"
+    )
     p.add_argument("--max-steps", type=int, default=None, help="cap each stage (smoke runs)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--device", default="auto")
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--device", default=d.device)
     p.add_argument("--resume", action="store_true", help="continue from WORK_DIR/checkpoint.pt")
     p.add_argument("--model-override", action="append", default=[], metavar="KEY=JSON",
                    help="override a ModelConfig field, e.g. ffn_ratio=2 (repeatable)")  # fmt: skip
@@ -196,13 +213,21 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
 def _run_train(args: argparse.Namespace) -> None:
     from .train.loop import TrainConfig, train
 
+    d = TrainConfig()
+    lr1 = args.lr_stage1 or args.lr or d.lr_stage1
+    lr2 = args.lr_stage2 or args.lr or d.lr_stage2
     cfg = TrainConfig(
-        preset=args.config, ablation=args.ablation, split=args.split, batch_size=args.batch_size,
+        preset=args.preset, ablation=args.ablation, split=args.split, batch_size=args.batch_size,
         stage1_epochs=args.stage1_epochs, stage2_epochs=args.stage2_epochs, max_steps=args.max_steps,
+        lr_stage1=lr1, lr_stage2=lr2, warmup_iters=args.warmup, weight_decay=args.weight_decay,
+        grad_clip=args.grad_clip, amp=args.amp, threads=args.threads, checkpoint_every=args.checkpoint_every,
         seed=args.seed, device=args.device, model_overrides=_overrides(args.model_override),
     )  # fmt: skip
     out = train(args.dataroot, args.version, args.work_dir, cfg, resume=args.resume, progress=True, log=print)
-    print(f"wrote {out}")
+    import os
+
+    if int(os.environ.get("RANK", "0")) == 0:  # the only process, or rank 0 of a torchrun
+        print(f"wrote {out} and {out.with_name('train_log.csv')}")
 
 
 def _overrides(items: list[str]) -> dict:
@@ -224,7 +249,11 @@ def _add_predict(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--dataroot", required=True)
     p.add_argument("--version", required=True)
     p.add_argument("--split", default="val")
-    p.add_argument("--out", required=True)
+    p.add_argument(
+        "--out", required=True, help="results.json to write (detection, tracking ids, motion, plans)"
+    )
+    p.add_argument("--tracking-out", default=None,
+                   help="also write the devkit's tracking submission (tracked boxes of the tracking classes)")  # fmt: skip
     p.add_argument("--batch-size", type=int, default=4)
     p.add_argument("--device", default="cpu")
     p.set_defaults(func=_run_predict)
@@ -232,13 +261,17 @@ def _add_predict(sub: argparse._SubParsersAction) -> None:
 
 def _run_predict(args: argparse.Namespace) -> None:
     from .core.io import check_output_path
-    from .train.predict import predict, write_results
+    from .train.predict import predict, tracking_results, write_results
 
     check_output_path(args.out)
+    if args.tracking_out:
+        check_output_path(args.tracking_out)
     res = predict(
         args.checkpoint, args.dataroot, args.version, args.split, args.batch_size, args.device, progress=True
     )
     print(f"wrote {write_results(res, args.out)} ({len(res['results'])} samples)")
+    if args.tracking_out:
+        print(f"wrote {write_results(tracking_results(res), args.tracking_out)} (tracking submission)")
 
 
 def _add_demo(sub: argparse._SubParsersAction) -> None:
@@ -337,14 +370,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point. Bad input (including a file that cannot be read or written) gives a one-line
     error and exit code 2; anything unexpected one line and exit code 1 (the traceback with
     ``--debug``); Ctrl-C exit code 130."""
-    from .nuscenes.schema import VersionError
-
     parser = build_parser()
     args = parser.parse_args(argv)
     where = f"beyondsight {args.command}"
     try:
         args.func(args)
-    except (BeyondSightError, VersionError) as e:
+    except BeyondSightError as e:  # VersionError and EvalInputError among them
         print(f"{where}: error: {_one_line(e)}", file=sys.stderr)
         return 2
     except OSError as e:

@@ -11,7 +11,6 @@ import argparse
 from typing import Any
 
 from beyondsight.core.constants import DEFAULT_IGNORE_RULE, IGNORE_RULES
-from beyondsight.core.errors import BeyondSightError
 from beyondsight.core.io import check_output_path, write_json_atomic
 
 
@@ -30,24 +29,20 @@ def _run_evaluate(args: argparse.Namespace) -> None:
     from tqdm import tqdm
 
     from beyondsight.eval.evaluate import evaluate, format_tables
-    from beyondsight.eval.inputs import EvalInputError
 
     def progress(it: Any) -> Any:
         return tqdm(it, desc="evaluate", unit="metric", leave=False, disable=None)
 
     check_output_path(args.out)
-    try:
-        metrics = evaluate(
-            args.gt,
-            args.results,
-            args.tolerance,
-            args.subset,
-            progress=progress,
-            ignore_rule=args.ignore_rule,
-            tracking_progress=True,
-        )
-    except EvalInputError as e:
-        raise BeyondSightError(str(e)) from None
+    metrics = evaluate(
+        args.gt,
+        args.results,
+        args.tolerance,
+        args.subset,
+        progress=progress,
+        ignore_rule=args.ignore_rule,
+        tracking_progress=True,
+    )
     print(format_tables(metrics), end="")
     out = write_json_atomic(args.out, metrics)
     print(f"wrote {out}")

@@ -7,6 +7,7 @@ import torch
 from tiny_parts import TINY, TinyBackbone
 
 from beyondsight.core.classes import DETECTION_NAMES
+from beyondsight.core.errors import BeyondSightError
 from beyondsight.model import Batch, BeyondSightModel, build_model, preset
 from beyondsight.model.config import CameraConfig
 
@@ -152,9 +153,9 @@ def test_model_is_deterministic_given_the_seed() -> None:
 def test_config_rejects_inconsistent_switches_and_unknown_fields() -> None:
     with pytest.raises(ValueError):
         preset("sim-small", temporal_prior=False)  # fusion without prior
-    with pytest.raises(TypeError):
+    with pytest.raises(BeyondSightError, match=r"unknown ModelConfig field.*not_a_field"):
         preset("sim-small", not_a_field=1)
-    with pytest.raises(KeyError):
+    with pytest.raises(BeyondSightError, match="unknown preset 'nope'"):
         preset("nope")
     with pytest.raises(ValueError, match="track_handover needs decode_nms_radius"):
         preset("nuscenes-r50", track_handover=True)

@@ -157,6 +157,43 @@ def test_tables_without_category_index_are_accepted(tmp_path: Path) -> None:
     _load(tmp_path, out.name)
 
 
+def _rename_category(root: Path, old: str, new: str) -> None:
+    path = root / "v1.0-hand" / "category.json"
+    cats = json.loads(path.read_text())
+    path.write_text(json.dumps([c | {"name": new} if c["name"] == old else c for c in cats]))
+
+
+@pytest.mark.parametrize("category", ["vehicle.emergency.ambulance", "vehicle.tram", "animal"])
+def test_categories_outside_the_detection_classes_are_kept_and_filled(tmp_path: Path, category: str) -> None:
+    states = moving([0, 1, 2, 3, 7, 8, 9], v=2.0 if category == "animal" else 5.0)
+    actor = car(states) | {"category": "vehicle.emergency.ambulance"}
+    build_version(tmp_path, {"s0": (10, [actor]), "s1": (4, [])})
+    if category == "vehicle.tram":  # a dataset's own category under a known prefix
+        _rename_category(tmp_path, "vehicle.emergency.ambulance", category)
+    elif category == "animal":
+        _rename_category(tmp_path, "animal", "animal.unused")
+        _rename_category(tmp_path, "vehicle.emergency.ambulance", "animal")
+    out = extend(tmp_path, "v1.0-hand", workers=1)
+    anns = json.loads((out / "sample_annotation.json").read_text())
+    interp = sorted((a for a in anns if a["provenance"] == "interpolated"), key=lambda a: a["translation"][0])
+    assert len(interp) == 3
+    step = 2.0 * 0.5 if category == "animal" else 2.5
+    assert np.allclose([a["translation"][0] for a in interp], 3 * step + step * np.arange(1, 4), atol=1e-3)
+    stats = json.loads((out / "stats.json").read_text())
+    assert stats["per_category"][category]["interpolated"] == 3
+
+
+def test_a_category_under_no_known_prefix_is_refused(tmp_path: Path) -> None:
+    build_version(tmp_path, {"s0": (10, [car(moving([0, 1, 2, 3, 7, 8, 9]))]), "s1": (4, [])})
+    _rename_category(tmp_path, "vehicle.car", "alien.ufo")
+    with pytest.raises(
+        ext.ExtensionError, match=r"category\.json name='alien\.ufo'.*cannot tell how it moves"
+    ):
+        extend(tmp_path, "v1.0-hand", workers=1)
+    assert main(["extend", "--dataroot", str(tmp_path), "--version", "v1.0-hand", "--workers", "1"]) == 2
+    assert not (tmp_path / "v1.0-hand-permanence").exists()
+
+
 def test_terminal_gap_is_extrapolated_for_at_most_six_seconds(tmp_path: Path) -> None:
     build_version(tmp_path, {"s0": (30, [car(moving(range(4)))]), "s1": (4, [])})
     out = extend(tmp_path, "v1.0-hand", workers=1)

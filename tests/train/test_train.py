@@ -110,6 +110,29 @@ def test_predict_output_passes_the_evaluation_checks(data: Path, tmp_path: Path)
     assert all(len(p) == 6 for p in res["plans"].values())
 
 
+def test_the_devkit_reads_the_tracking_submission(data: Path, tmp_path: Path) -> None:
+    from nuscenes.eval.common.config import config_factory
+    from nuscenes.eval.common.loaders import load_prediction
+    from nuscenes.eval.tracking.data_classes import TrackingBox
+
+    from beyondsight.core.classes import TRACKING_NAMES
+    from beyondsight.train.predict import tracking_results, write_results
+
+    # every box tracked: an untrained model's scores are below the default tracking threshold
+    cfg = TrainConfig(batch_size=2, max_steps=1, model_overrides=TINY | {"tracking_threshold": 0.0})
+    res = predict(train(data, "v1.0-sim-permanence", tmp_path / "t", cfg), data, "v1.0-sim-permanence", "val")
+    tracked = [b for boxes in res["results"].values() for b in boxes if "tracking_id" in b]
+    assert tracked and all(b["tracking_name"] == b["detection_name"] for b in tracked
+                           if b["detection_name"] in TRACKING_NAMES)  # fmt: skip
+    path = write_results(tracking_results(res), tmp_path / "tracking.json")
+    config_factory("tracking_nips_2019")  # as a TrackingEval user does; it sets the devkit's class list
+    boxes, _meta = load_prediction(str(path), 500, TrackingBox)  # what the devkit's TrackingEval runs
+    assert set(boxes.sample_tokens) == set(res["results"])
+    want = sum(b["detection_name"] in TRACKING_NAMES for b in tracked)
+    assert want and len(boxes.all) == want
+    assert all(b.tracking_id and b.tracking_score >= 0 for b in boxes.all)
+
+
 def test_exported_checkpoint_is_half_precision_and_loads(data: Path, tmp_path: Path) -> None:
     from beyondsight.train.loop import export_checkpoint
 

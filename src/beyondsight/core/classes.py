@@ -119,9 +119,43 @@ def category_to_detection_name(category_name: str) -> str | None:
     return CATEGORY_TO_DETECTION.get(category_name)
 
 
+#: by category prefix, the detection class whose motion (speed and turn-rate limits, heading from
+#: motion or not, forecasting group) fills the gaps of a category the devkit does not evaluate
+#: (ambulance, stroller, animal, debris, a dataset's own category): such boxes are kept and filled,
+#: and take no part in the detection metrics.
+MOTION_STAND_IN: Final[tuple[tuple[str, str], ...]] = (
+    ("human.", "pedestrian"),
+    ("animal", "pedestrian"),
+    ("vehicle.", "car"),
+    ("movable_object.", "barrier"),
+    ("static_object.", "barrier"),
+)
+
+
+def motion_class(category_name: str) -> str | None:
+    """The detection class whose motion model fills a category's gaps: its own detection class, else
+    the stand-in of its prefix (`MOTION_STAND_IN`); None for a category under no known prefix."""
+    own = CATEGORY_TO_DETECTION.get(category_name)
+    if own is not None:
+        return own
+    return next((cls for prefix, cls in MOTION_STAND_IN if category_name.startswith(prefix)), None)
+
+
 def tolerance_group(detection_name: str) -> str:
     """The tolerance group of a detection class; raises KeyError naming an unknown class."""
     try:
         return TOLERANCE_GROUP[detection_name]
     except KeyError:
         raise KeyError(f"unknown detection class {detection_name!r}") from None
+
+
+#: the classes of `tracking_nips_2019` (sorted, as the devkit's `TrackingConfig.class_names`).
+TRACKING_NAMES: Final[tuple[str, ...]] = (
+    "bicycle",
+    "bus",
+    "car",
+    "motorcycle",
+    "pedestrian",
+    "trailer",
+    "truck",
+)

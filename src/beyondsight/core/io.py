@@ -50,8 +50,11 @@ def check_output_path(path: str | os.PathLike[str], what: str = "--out") -> Path
 
 
 def write_text_atomic(path: str | os.PathLike[str], text: str) -> Path:
-    """Write ``text`` to ``path`` atomically (parent folders are created)."""
+    """Write ``text`` to ``path`` atomically (parent folders are created); a symbolic link is
+    followed, so its target is replaced and the link kept."""
     path = Path(path)
+    if path.is_symlink():
+        path = path.resolve()
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
@@ -72,6 +75,8 @@ def save_figure_atomic(fig: Any, path: str | os.PathLike[str], dpi: int = 110) -
     import matplotlib.pyplot as plt
 
     path = Path(path)
+    if path.is_symlink():  # as `write_text_atomic`: replace the target, keep the link
+        path = path.resolve()
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}.png")
     try:

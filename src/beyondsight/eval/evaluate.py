@@ -4,7 +4,9 @@
 
 * ``detection``: mAP, TP errors, NDS for the subsets nuscenes / obs / unobs / all (`detection`);
 * ``tracking``: AMOTA, AMOTP, recall, IDS, ... for nuscenes / all (`tracking`), only when some
-  predicted box has a ``tracking_id`` (needs ``scene`` and ``timestamp`` on every GT sample);
+  predicted box has a ``tracking_id`` (needs ``scene`` and ``timestamp`` on every GT sample); boxes
+  of a tracking class without one (a tracker's untracked low-score boxes) take no part, and their
+  number is ``meta.untracked_boxes`` (printed under the table);
 * ``motion``: minADE, minFDE, MR, EPA for obs / unobs / all (`motion`), only when some predicted box
   has ``trajs`` (needs ``future`` on every GT box);
 * ``planning``: L2 and the two collision rates (`planning`), only when results.json has ``plans``
@@ -151,10 +153,22 @@ def evaluate(
         "num_gt_boxes": len(g.boxes),
         "num_unobservable_gt_boxes": int(np.count_nonzero(~g.boxes.observable)),
         "num_pred_boxes": len(p),
+        "untracked_boxes": _untracked(p, track_ids) if "tracking" in steps else None,
         "gt_meta": gt_raw.get("meta", {}),
         "results_meta": res_raw.get("meta", {}),
     }
     return json_safe(ordered)
+
+
+def _untracked(p: Any, track_ids: list[str | None]) -> int:
+    """Predicted boxes of a tracking class without a ``tracking_id``: left out of the tracking
+    metrics, so the number is reported rather than silently dropped."""
+    from beyondsight.core.classes import DETECTION_NAMES
+    from beyondsight.eval.tracking import TRACKING_NAMES
+
+    tracking_cls = np.array([n in TRACKING_NAMES for n in DETECTION_NAMES])
+    missing = np.array([t is None for t in track_ids], dtype=bool)
+    return int(np.count_nonzero(missing & tracking_cls[p.detection_class])) if len(missing) else 0
 
 
 # --------------------------------------------------------------------------------------------------
@@ -213,6 +227,11 @@ def format_tables(metrics: Mapping[str, Any]) -> str:
             "IDS",
         ]
         parts.append(_table("Perception (detection and tracking)", header, rows))
+        untracked = metrics.get("meta", {}).get("untracked_boxes")
+        if trk and untracked:
+            parts.append(
+                f"  ({untracked} predicted boxes of tracking classes have no tracking_id: not tracked)\n"
+            )
     plan = metrics.get("planning", {})
     if plan:
         rows = []

@@ -62,7 +62,7 @@ CLASS_RANGE_ARRAY: NDArrayFloat = np.array([CLASS_RANGE[n] for n in DETECTION_NA
 BIKE_RACK_CLASSES: tuple[int, ...] = (_CLASS_INDEX["bicycle"], _CLASS_INDEX["motorcycle"])
 
 
-class EvalInputError(ValueError):
+class EvalInputError(BeyondSightError):
     """A ground-truth or results file that the evaluation cannot score; the message is one line."""
 
 

@@ -44,22 +44,12 @@ from typing import Any, Final
 import numpy as np
 import numpy.typing as npt
 
-from beyondsight.core.classes import DETECTION_NAMES
+from beyondsight.core.classes import DETECTION_NAMES, TRACKING_NAMES
 from beyondsight.eval.inputs import EvalInputError, GroundTruth, PredBoxes, devkit_filter
 
 NDArrayInt = npt.NDArray[np.int64]
 
 TRACKING_SUBSETS: Final[tuple[str, ...]] = ("nuscenes", "all")
-#: the classes of `tracking_nips_2019` (sorted, as the devkit's `TrackingConfig.class_names`).
-TRACKING_NAMES: Final[tuple[str, ...]] = (
-    "bicycle",
-    "bus",
-    "car",
-    "motorcycle",
-    "pedestrian",
-    "trailer",
-    "truck",
-)
 #: overall metrics kept in metrics.json (the devkit's `TrackingMetrics.serialize` keys).
 TRACKING_METRICS: Final[tuple[str, ...]] = (
     "amota",

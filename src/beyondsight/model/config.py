@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from beyondsight.core.classes import DETECTION_NAMES
+from beyondsight.core.errors import BeyondSightError
 from beyondsight.model.nms import PHYSICAL_RADII
 
 #: bumped whenever a code change alters what trained weights mean (a checkpoint made before it would
@@ -265,13 +266,38 @@ def preset(name: str, **overrides: Any) -> ModelConfig:
     ``baseline=True`` is a shorthand for all four switches off (SparseDrive).
     """
     if name not in PRESETS:
-        raise KeyError(f"unknown preset {name!r}; known: {sorted(PRESETS)}")
+        raise BeyondSightError(f"unknown preset {name!r} (choose from {', '.join(sorted(PRESETS))})")
     values = PRESETS[name]()
     if overrides.pop("baseline", False):
         values.update(dict.fromkeys(SWITCHES, False))
     known = {f.name for f in dataclasses.fields(ModelConfig)}
     unknown = set(overrides) - known
     if unknown:
-        raise TypeError(f"unknown ModelConfig fields: {sorted(unknown)}")
+        raise BeyondSightError(
+            f"model override: unknown ModelConfig field(s) {', '.join(sorted(unknown))} "
+            f"(known: {', '.join(sorted(known))})"
+        )
+    for key, value in overrides.items():
+        _check_type(key, value, values.get(key, getattr(ModelConfig, key, None)))
     values.update(overrides)
     return ModelConfig(**values)
+
+
+def _check_type(key: str, value: Any, current: Any) -> None:
+    """An override of the preset value's type (an int for a float, a list for a tuple): a string
+    where a number belongs would otherwise fail deep inside the model's construction."""
+    if current is None or value is None:
+        return
+    if isinstance(current, bool) or isinstance(value, bool):
+        ok = isinstance(value, bool) and isinstance(current, bool)
+    elif isinstance(current, int | float):
+        ok = isinstance(value, int | float) and (isinstance(current, float) or isinstance(value, int))
+    elif isinstance(current, tuple):
+        ok = isinstance(value, tuple | list)
+    else:
+        ok = isinstance(value, type(current))
+    if not ok:
+        raise BeyondSightError(
+            f"model override {key}: {value!r} is a {type(value).__name__}, the preset's value "
+            f"{current!r} a {type(current).__name__}"
+        )

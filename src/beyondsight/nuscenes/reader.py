@@ -97,7 +97,10 @@ def load_nuscenes(
     try:
         with sink:
             nusc = _CheckedNuScenes(version=version, dataroot=str(root), verbose=verbose)
-    except (KeyError, IndexError, AssertionError, TypeError) as e:
+    except VersionError:
+        raise
+    except (KeyError, IndexError, AssertionError, TypeError, ValueError) as e:
+        _explain_unindexable(folder)  # a one-line record error where the tables show one
         detail = f"{type(e).__name__}: {e}".replace("\n", " ")
         raise VersionError(f"cannot index nuScenes version {version!r} under {root}: {detail}") from None
     if check:
@@ -108,6 +111,26 @@ def load_nuscenes(
         except VersionError as e:
             raise VersionError(f"{folder}: {e}") from None
     return nusc
+
+
+def _explain_unindexable(folder: Path) -> None:
+    """When the devkit cannot index a version, the table check on its raw records names the file,
+    record and field at fault (raises `VersionError`); returns if it finds nothing."""
+    from beyondsight.core.errors import BeyondSightError
+    from beyondsight.core.io import read_json
+
+    from .writer import validate_tables
+
+    try:
+        tables = {t: read_json(folder / f"{t}.json") for t in TABLE_NAMES}
+    except BeyondSightError:
+        return
+    if not all(isinstance(v, list) and all(isinstance(r, dict) for r in v) for v in tables.values()):
+        return
+    try:
+        validate_tables(tables)
+    except VersionError as e:
+        raise VersionError(f"{folder}: {e}") from None
 
 
 def _float_rows(records: list[dict], field: str, width: int) -> np.ndarray:

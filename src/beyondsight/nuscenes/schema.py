@@ -17,6 +17,7 @@ import hashlib
 from typing import Final
 
 from beyondsight.core.classes import ATTRIBUTE_NAMES, NUSCENES_CATEGORIES
+from beyondsight.core.errors import BeyondSightError
 
 #: the 13 tables `NuScenes.__init__` loads, in its loading order.
 TABLE_NAMES: Final[tuple[str, ...]] = (
@@ -214,7 +215,7 @@ VISIBILITY_LEVELS: Final[tuple[tuple[str, str, float], ...]] = (
 )
 
 
-class VersionError(ValueError):
+class VersionError(BeyondSightError):
     """A dataset version that cannot be read or written; the message is one line naming file/token/field."""
 
 

@@ -100,6 +100,18 @@ _INTEGERS: tuple[tuple[str, str, int | None], ...] = (
     ("sample_annotation", "num_radar_pts", 0),
 )
 
+#: (table, field) that hold text: the readers use them as names, keys and paths.
+_STRINGS: tuple[tuple[str, str], ...] = (
+    ("scene", "name"),
+    ("category", "name"),
+    ("attribute", "name"),
+    ("sensor", "channel"),
+    ("sensor", "modality"),
+    ("sample_data", "filename"),
+    ("log", "location"),
+    ("map", "filename"),
+)
+
 QUATERNION_NORM_TOL = 1e-6
 _CHUNK = 20_000
 
@@ -165,7 +177,8 @@ def _is_list(v: object) -> bool:
 
 
 def _is_int(v: object) -> bool:
-    return (type(v) is int) or isinstance(v, np.integer)
+    """An integer that fits int64 (a bool is no integer here)."""
+    return (type(v) is int and -(2**63) <= v < 2**63) or isinstance(v, np.integer)
 
 
 def _check_references(tables: Tables, index: dict[str, dict[str, int]]) -> None:
@@ -205,12 +218,15 @@ def _check_references(tables: Tables, index: dict[str, dict[str, int]]) -> None:
 
 
 def _is_real(v: object) -> bool:
-    return (type(v) is int or type(v) is float) or isinstance(v, (np.integer, np.floating))
+    return (type(v) is int or type(v) is float) or isinstance(v, (np.integer, np.floating))  # not bool
 
 
 def _int_column(tables: Tables, table: str, field: str, minimum: int | None = None) -> np.ndarray:
     records = tables[table]
-    arr = np.array([r[field] for r in records]) if records else np.zeros(0, dtype=np.int64)
+    try:
+        arr = np.array([r[field] for r in records]) if records else np.zeros(0, dtype=np.int64)
+    except (ValueError, OverflowError):  # ragged lists, huge numbers: found one by one below
+        arr = np.zeros((0, 0))
     if arr.ndim != 1 or arr.dtype.kind not in "iu":
         bad = next((r for r in records if not _is_int(r[field])), None)
         if bad is not None:
@@ -229,9 +245,11 @@ def _vector_column(tables: Tables, table: str, field: str, width: int, kind: str
         return
     try:
         arr = np.array([r[field] for r in records])
-    except ValueError:  # ragged
+    except (ValueError, OverflowError):  # ragged, or an integer too large for any dtype
         arr = None
-    if arr is None or arr.shape != (len(records), width) or arr.dtype.kind not in "fiu":
+    # NumPy reads a JSON true as 1.0: look for booleans (one pass, only over well-shaped rows)
+    has_bool = arr is not None and any(type(x) is bool for r in records for x in r[field])
+    if arr is None or has_bool or arr.shape != (len(records), width) or arr.dtype.kind not in "fiu":
         for r in records:
             v = r[field]
             if not (isinstance(v, (list, tuple)) and len(v) == width and all(_is_real(x) for x in v)):
@@ -392,6 +410,18 @@ def validate_tables(tables: Tables) -> None:
     index = _index_tokens(tables)
     _check_references(tables, index)
 
+    for table, field in _STRINGS:
+        bad = next((r for r in tables[table] if not _is_str(r.get(field, ""))), None)
+        if bad is not None:
+            raise record_error(table, bad["token"], field, f"must be a string: {_short(bad[field])}")
+    bad = next((r for r in tables["sample_data"] if type(r.get("is_key_frame", True)) is not bool), None)
+    if bad is not None:
+        raise record_error(
+            "sample_data",
+            bad["token"],
+            "is_key_frame",
+            f"must be true or false: {_short(bad['is_key_frame'])}",
+        )
     ints = {(t, f): _int_column(tables, t, f, m) for t, f, m in _INTEGERS}
     for table, field, width, kind in _VECTORS:
         _vector_column(tables, table, field, width, kind)
@@ -629,6 +659,8 @@ def write_version(
         if not name or "/" in name or "\\" in name or name.startswith(".") or name in table_files:
             raise VersionError(f"invalid extra file name {name!r} for {version}")
     final = root / version
+    if final.is_symlink():  # replacing it would leave the link's target and a `.old-*` link behind
+        raise VersionError(f"version folder {final} is a symbolic link: give the data root it points into")
     if final.exists() and not overwrite:
         raise VersionError(f"version folder {final} exists (pass overwrite=True to replace it)")
     validate_tables(tables)

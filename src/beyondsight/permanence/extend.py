@@ -17,6 +17,10 @@ Definitions, per instance and keyframe t:
 * ``last_obs_speed`` / ``last_obs_accel``: |speed| and |longitudinal acceleration| at ``t_obs``
   (for an observable box: its own), from the annotations before it (`gaps.backward_states`).
 
+Categories the devkit does not evaluate (ambulance, stroller, animal, debris, bicycle rack, a dataset's
+own ``vehicle.*`` / ``human.*`` category) are kept and filled too, moving as the detection class of
+`core.classes.MOTION_STAND_IN`; a category under no known prefix is a one-line error.
+
 The same code serves the simulator and real nuScenes (the devkit reads both); work is parallel over
 scenes; the output folder appears atomically, and re-running replaces it.
 """
@@ -34,7 +38,7 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from ..core.classes import TOLERANCE_GROUP
+from ..core.classes import MOTION_STAND_IN, TOLERANCE_GROUP, motion_class
 from ..core.constants import US_PER_S
 from ..core.errors import BeyondSightError
 from ..core.geometry import NDArrayFloat, wrap_angle, yaw_to_quaternion
@@ -195,13 +199,11 @@ def fill_scene(work: SceneWork, prior: F.ForecastPrior | None) -> dict:
     inter, term = [], []
     for ti, tr in enumerate(work.tracks):
         t = tr.seconds(work.t0_us)  # on the clock of work.times
-        motion = heading_from_motion(tr.detection_name)
+        motion = heading_from_motion(motion_class(tr.category_name))
         xy = tr.translation[:, :2]
         bwd = backward_states(t, xy, tr.yaw, motion)
         fwd = forward_states(t, xy, tr.yaw, motion)
         per_track.append((t, bwd, fwd))
-        if tr.detection_name is None:
-            continue  # categories outside the detection classes are kept, never extended
         for g in find_gaps(ti, tr.keyframe_index, work.times, MAX_TERMINAL_S):
             if g.terminal and not bwd.known[g.before] and tr.attribute_names[g.before] in MOVING_ATTRIBUTES:
                 continue  # seen moving, but too briefly to know where to: no motion evidence
@@ -210,7 +212,7 @@ def fill_scene(work: SceneWork, prior: F.ForecastPrior | None) -> dict:
     gen_parts = []
     if inter:
         q = max(len(g.keyframes) for g in inter)
-        names = [work.tracks[g.track].detection_name for g in inter]
+        names = [motion_class(work.tracks[g.track].category_name) for g in inter]
         a = stack_states([per_track[g.track][1].take(np.array([g.before])) for g in inter])
         b = stack_states([per_track[g.track][2].take(np.array([g.after])) for g in inter])
         ta = np.array([per_track[g.track][0][g.before] for g in inter])
@@ -242,7 +244,7 @@ def fill_scene(work: SceneWork, prior: F.ForecastPrior | None) -> dict:
         gen_parts.append(("interpolated", rows))
     if term:
         q = max(len(g.keyframes) for g in term)
-        names = [work.tracks[g.track].detection_name for g in term]
+        names = [motion_class(work.tracks[g.track].category_name) for g in term]
         state = stack_states([per_track[g.track][1].take(np.array([g.before])) for g in term])
         hist = np.zeros((len(term), F.HISTORY, 2))
         hmask = np.zeros((len(term), F.HISTORY), dtype=bool)
@@ -483,6 +485,10 @@ def extend(
     dataroot = Path(dataroot)
     if version.endswith(SUFFIX):
         raise ExtensionError(f"{version} is already a permanence version")
+    if (dataroot / (version + SUFFIX)).is_symlink():
+        raise ExtensionError(
+            f"{dataroot / (version + SUFFIX)} is a symbolic link: give the data root it points into"
+        )
     t_start = time.perf_counter()
     nusc = load_nuscenes(dataroot, version, check=False)
     tables = tables_of(nusc)
@@ -549,6 +555,12 @@ def extend(
 def _check_values(tracks: dict[str, list[Track]]) -> None:
     for trs in tracks.values():
         for tr in trs:
+            if motion_class(tr.category_name) is None:
+                prefixes = ", ".join(p for p, _ in MOTION_STAND_IN)
+                raise ExtensionError(
+                    f"category.json name={tr.category_name!r} (instance {tr.instance_token}): not a nuScenes "
+                    f"category nor under a known prefix ({prefixes}), so extend cannot tell how it moves"
+                )
             for name, arr in (("translation", tr.translation), ("size", tr.size)):
                 bad = np.flatnonzero(~np.isfinite(arr).all(axis=1))
                 if len(bad):

@@ -16,12 +16,13 @@ is wrapped in DistributedDataParallel.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
 import random
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -34,33 +35,8 @@ from ..model.anchors import kmeans_anchors, kmeans_trajectories
 from ..model.batch import Batch
 from ..model.beyondsight import build_model
 from ..model.instance_bank import with_assignment
+from .config import TrainConfig
 from .dataset import Frame, SceneDataset
-
-
-@dataclass
-class TrainConfig:
-    """What `train` does; every field is recorded in the checkpoint and ``train_config.json``."""
-
-    preset: str = "sim-small"
-    ablation: str = "beyondsight"
-    split: str = "train"
-    batch_size: int = 2
-    stage1_epochs: float = 6.0
-    stage2_epochs: float = 2.0
-    max_steps: int | None = None  # caps each stage (for smoke runs and tests)
-    lr_stage1: float = 4e-4
-    lr_stage2: float = 3e-4
-    backbone_mult_stage1: float = 0.5
-    backbone_mult_stage2: float = 0.1
-    weight_decay: float = 1e-3
-    warmup_iters: int = 500
-    grad_clip: float = 25.0
-    seed: int = 0
-    checkpoint_every: int = 200
-    device: str = "auto"
-    amp: bool = True
-    threads: int | None = None
-    model_overrides: dict = field(default_factory=dict)
 
 
 def model_overrides(overrides: dict) -> dict:
@@ -71,11 +47,16 @@ def model_overrides(overrides: dict) -> dict:
     def tuples(d: dict) -> dict:
         return {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
 
-    out = dict(overrides)
-    if isinstance(out.get("bev"), dict):
-        out["bev"] = BEVConfig(**tuples(out["bev"]))
-    if isinstance(out.get("loss"), dict):
-        out["loss"] = LossConfig(**tuples(out["loss"]))
+    out = tuples(dict(overrides))
+    for key, kind in (("bev", BEVConfig), ("loss", LossConfig)):
+        if isinstance(out.get(key), dict):
+            known = {f.name for f in dataclasses.fields(kind)}
+            unknown = sorted(set(out[key]) - known)
+            if unknown:
+                raise BeyondSightError(
+                    f"model override {key}: unknown field(s) {', '.join(unknown)} (known: {', '.join(sorted(known))})"
+                )
+            out[key] = kind(**tuples(out[key]))
     return out
 
 
@@ -104,13 +85,15 @@ def collate(frames: list[Frame], device: torch.device | str = "cpu") -> Batch:
 
 
 def stream_schedule(
-    lengths: list[int], batch_size: int, seed: int, epoch: int
+    lengths: list[int], batch_size: int, seed: int, epoch: int, min_steps: int = 0
 ) -> list[list[tuple[int, int]]]:
     """One epoch of steps; each step lists the (scene, keyframe) of every one of B streams.
 
     Scenes are shuffled per epoch (seeded) and dealt to the stream with the fewest frames so far,
     each walked from its first keyframe to its last; a stream that ends early is topped up with
-    the start of a random scene of the epoch, so every step has B frames.
+    the start of a random scene of the epoch, so every step has B frames. ``min_steps`` pads the
+    epoch the same way to at least that many steps, so that every rank of a distributed run takes
+    the same number of steps (an all-reduce waits for all of them).
     """
     order = list(range(len(lengths)))
     random.Random(seed * 1_000_003 + epoch).shuffle(order)
@@ -119,7 +102,7 @@ def stream_schedule(
     for sc in order:
         shortest = min(range(b), key=lambda i: len(streams[i]))
         streams[shortest] += [(sc, k) for k in range(lengths[sc])]
-    total = max(len(st) for st in streams) if streams else 0
+    total = max(max(len(st) for st in streams) if streams else 0, min_steps if order else 0)
     fill = random.Random(seed + 7919 * epoch)
     for st in streams:
         while len(st) < total:
@@ -128,10 +111,39 @@ def stream_schedule(
     return [[st[t] for st in streams] for t in range(total)]
 
 
-def _device(name: str) -> torch.device:
+def resolve_device(name: str, local_rank: int = 0) -> torch.device:
+    """``--device`` as a torch device: ``auto`` is CUDA where there is one; under ``torchrun`` a CUDA
+    device is ``cuda:LOCAL_RANK``. A CUDA device without CUDA, or a name torch does not know, is a
+    one-line `BeyondSightError` before any work."""
     if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(name)
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    try:
+        device = torch.device(name)
+    except (RuntimeError, ValueError):
+        raise BeyondSightError(f"--device {name!r}: not a device (use auto, cpu or cuda[:N])") from None
+    if device.type not in ("cpu", "cuda"):
+        raise BeyondSightError(f"--device {name!r}: only cpu and cuda are supported")
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            why = "this torch is a CPU build" if torch.version.cuda is None else "no CUDA device is visible"
+            raise BeyondSightError(f"--device {name!r}: {why}; use --device cpu")
+        index = local_rank if device.index is None else device.index
+        if index >= torch.cuda.device_count():
+            raise BeyondSightError(f"--device {name!r}: only {torch.cuda.device_count()} CUDA device(s)")
+        device = torch.device("cuda", index)
+    return device
+
+
+def split_scenes(lengths: list[int], world: int) -> list[list[int]]:
+    """Whole scenes per rank, balanced by frame count (longest first to the lightest rank), each
+    rank's list in scene order; deterministic, so every rank computes the same split."""
+    ranks: list[list[int]] = [[] for _ in range(world)]
+    load = [0] * world
+    for i in sorted(range(len(lengths)), key=lambda i: (-lengths[i], i)):
+        r = min(range(world), key=lambda r: (load[r], r))
+        ranks[r].append(i)
+        load[r] += lengths[i]
+    return [sorted(r) for r in ranks]
 
 
 def _anchors(ds: SceneDataset, model: nn.Module, seed: int) -> None:
@@ -215,10 +227,73 @@ def _check_schedule(cfg: TrainConfig) -> None:
     for name in ("stage1_epochs", "stage2_epochs", "lr_stage1", "lr_stage2"):
         if not getattr(cfg, name) > 0:
             raise BeyondSightError(f"train config: {name} must be positive, got {getattr(cfg, name)}")
-    for name in ("batch_size", "max_steps", "checkpoint_every"):
+    if not cfg.grad_clip > 0 or not cfg.weight_decay >= 0 or cfg.warmup_iters < 0:
+        raise BeyondSightError(
+            f"train config: grad_clip must be positive, weight_decay and warmup_iters not negative "
+            f"(got {cfg.grad_clip}, {cfg.weight_decay}, {cfg.warmup_iters})"
+        )
+    for name in ("batch_size", "max_steps", "checkpoint_every", "threads"):
         value = getattr(cfg, name)
         if value is not None and value < 1:
             raise BeyondSightError(f"train config: {name} must be at least 1, got {value}")
+
+
+def _check_resume(payload: dict, cfg: TrainConfig, path: Path) -> None:
+    """A checkpoint of another model cannot continue this run; say so before loading weights."""
+    old = payload["config"]
+    for key in ("preset", "ablation", "model_overrides"):
+        if old.get(key) != getattr(cfg, key):
+            raise BeyondSightError(
+                f"{path}: field 'config.{key}': {old.get(key)!r} does not match this run's "
+                f"{getattr(cfg, key)!r}; use another --work-dir or the same settings to resume"
+            )
+
+
+def _resume_step(payload: dict, steps_per_epoch: int, say) -> int:
+    """The step to continue from, at the same fraction of the epoch when the checkpoint was written
+    with another number of ranks (its steps were per rank, so their length differs)."""
+    step = int(payload["step"])
+    old = payload.get("steps_per_epoch")
+    if old and old != steps_per_epoch and step:
+        new = round(step * steps_per_epoch / old)
+        say(f"resume: {payload.get('world_size', 1)} -> {_world()} ranks, step {step} of {old}/epoch "
+            f"-> {new} of {steps_per_epoch}/epoch")  # fmt: skip
+        return new
+    return step
+
+
+def _world() -> int:
+    d = torch.distributed
+    return d.get_world_size() if d.is_available() and d.is_initialized() else 1
+
+
+LOG_FIELDS = ("stage", "step", "lr", "loss", "grad_norm")
+
+
+def write_train_log(history: list[dict], path: Path) -> Path:
+    """The loss history as CSV, one row per step (atomic: temp file + rename); the columns are the
+    fixed ones and then every loss term in order of first appearance."""
+    import csv
+
+    extra: dict[str, None] = {}
+    for rec in history:
+        extra.update(dict.fromkeys(k for k in rec if k not in LOG_FIELDS))
+    tmp = path.with_name(f".{path.name}.tmp")
+    with tmp.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=[*LOG_FIELDS, *extra], restval="")
+        w.writeheader()
+        w.writerows(history)
+    os.replace(tmp, path)
+    return path
+
+
+def _tensorboard(work: Path):
+    """A TensorBoard writer when the ``tensorboard`` package is installed, else None."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except (ImportError, RuntimeError):
+        return None
+    return SummaryWriter(str(work / "tensorboard"))
 
 
 def train(
@@ -230,55 +305,84 @@ def train(
     progress: bool = False,
     log=None,
 ) -> Path:
-    """Train a model; returns the path of the final checkpoint ``WORK_DIR/model.pt``."""
+    """Train a model; returns the path of the final checkpoint ``WORK_DIR/model.pt``.
+
+    Under ``torchrun`` (``WORLD_SIZE`` > 1) it trains data-parallel: NCCL on CUDA, gloo on the CPU;
+    whole scenes per rank, the same number of steps on every rank, only rank 0 writes.
+    """
     from ..core.progress import progress_bar
+    from ..model.config import preset as model_config
 
     cfg = cfg or TrainConfig()
-    say = log or (lambda *_: None)
     if cfg.ablation not in ABLATIONS:
         raise BeyondSightError(f"unknown ablation {cfg.ablation!r} (choose from {', '.join(ABLATIONS)})")
     _check_schedule(cfg)
+    switches = ABLATIONS[cfg.ablation]
+    model_config(cfg.preset, **(switches | model_overrides(cfg.model_overrides)))  # bad names fail here
+    local_rank = int(os.environ.get("LOCAL_RANK", 0))
+    device = resolve_device(cfg.device, local_rank)
     work = Path(work_dir)
-    work.mkdir(parents=True, exist_ok=True)
-    dist = _init_distributed()
+    dist = _init_distributed(device)
     rank, world = (torch.distributed.get_rank(), torch.distributed.get_world_size()) if dist else (0, 1)
-    device = _device(cfg.device) if not dist else torch.device(f"cuda:{int(os.environ.get('LOCAL_RANK', 0))}")
+    say = (log or (lambda *_: None)) if rank == 0 else (lambda *_: None)
+    if rank == 0:
+        work.mkdir(parents=True, exist_ok=True)
     # one intra-op thread on CPU unless told otherwise: this model's many small ops spend more time
-    # in OpenMP hand-offs than in arithmetic with more threads (measured: 0.8 s vs ~7 s a step on
-    # 2 busy cores); run several trainings side by side to use more cores
+    # in OpenMP hand-offs than in arithmetic with more threads (benchmarks/README.md); use more cores
+    # with more processes (torchrun) or trainings side by side
     torch.set_num_threads(cfg.threads or (torch.get_num_threads() if device.type == "cuda" else 1))
-    torch.manual_seed(cfg.seed)
+    torch.manual_seed(cfg.seed)  # the same initial weights and anchors on every rank
     random.seed(cfg.seed)
 
-    switches = ABLATIONS[cfg.ablation]
     model = build_model(cfg.preset, **(switches | model_overrides(cfg.model_overrides)))
     aware = switches["temporal_prior"] or switches["posterior_fusion"]
     ds = SceneDataset(dataroot, version, cfg.split, model.cfg.point_cloud_range, observability_aware=aware)
     if not ds.scenes:
         raise BeyondSightError(f"{version} split {cfg.split!r} has no scenes")
+    lengths = ds.scene_lengths()
+    if len(lengths) < world:
+        raise BeyondSightError(f"{version} split {cfg.split!r}: {len(lengths)} scenes for {world} ranks")
     ckpt_path = work / "checkpoint.pt"
     state_payload = load_payload(ckpt_path) if resume and ckpt_path.exists() else None
-    if state_payload is None:
+    if state_payload is not None:
+        _check_resume(state_payload, cfg, ckpt_path)
+    else:
         _anchors(ds, model, cfg.seed)
     model.to(device)
     # stage 1 leaves the motion head unused, so DDP must tolerate unused parameters
-    ddp = nn.parallel.DistributedDataParallel(model, find_unused_parameters=True) if dist else None
-    (work / "train_config.json").write_text(
-        json.dumps(asdict(cfg) | {"dataroot": str(dataroot), "version": version}, indent=1)
+    ddp = (
+        nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None, find_unused_parameters=True
+        )
+        if dist
+        else None
     )
+    torch.manual_seed(cfg.seed + 1_000 * rank)  # per-rank randomness from here on
+    if rank == 0:
+        (work / "train_config.json").write_text(
+            json.dumps(asdict(cfg) | {"dataroot": str(dataroot), "version": version, "world_size": world},
+                       indent=1)
+        )  # fmt: skip
 
-    lengths = ds.scene_lengths()
-    mine = [i for i in range(len(lengths)) if i % world == rank]
+    mine = split_scenes(lengths, world)[rank]
     local_lengths = [lengths[i] for i in mine]
-    steps_per_epoch = len(stream_schedule(local_lengths, cfg.batch_size, cfg.seed, 0))
+    steps_per_epoch = _agree_max(len(stream_schedule(local_lengths, cfg.batch_size, cfg.seed, 0)), dist)
     use_amp = cfg.amp and device.type == "cuda"
     history: list[dict] = []
     start_stage, start_step = 1, 0
     if state_payload is not None:
         model.load_state_dict(state_payload["model"])
-        start_stage, start_step = state_payload["stage"], state_payload["step"]
+        start_stage = state_payload["stage"]
+        start_step = _resume_step(state_payload, steps_per_epoch, say)
         history = state_payload.get("history", [])
         say(f"resuming stage {start_stage} at step {start_step}")
+    board = _tensorboard(work) if rank == 0 else None
+
+    def save(payload: dict) -> None:
+        _save(ckpt_path, payload | {"config": asdict(cfg), "history": history, "world_size": world,
+                                    "steps_per_epoch": steps_per_epoch})  # fmt: skip
+        write_train_log(history, work / "train_log.csv")
+
     t_start = time.perf_counter()
     for stage in (1, 2):
         if stage < start_stage:
@@ -302,21 +406,22 @@ def train(
         )
         temporal = None
         epoch = step // steps_per_epoch
-        schedule = stream_schedule(local_lengths, cfg.batch_size, cfg.seed, epoch)
+        schedule = stream_schedule(local_lengths, cfg.batch_size, cfg.seed, epoch, steps_per_epoch)
         pos = step % steps_per_epoch
         t_stage = time.perf_counter()
         while step < total:
             if pos >= len(schedule):
                 epoch += 1
-                schedule = stream_schedule(local_lengths, cfg.batch_size, cfg.seed, epoch)
+                schedule = stream_schedule(local_lengths, cfg.batch_size, cfg.seed, epoch, steps_per_epoch)
                 pos = 0
             frames = [ds.frame(mine[si], k) for si, k in schedule[pos]]
             if temporal is None:  # (re)start: every stream begins a fresh temporal state
                 for f in frames:
                     f.scene_start = True
             batch = collate(frames, device)
+            factor = _lr_factor(step, total, warmup)
             for g in opt.param_groups:
-                g["lr"] = g["base_lr"] * _lr_factor(step, total, warmup)
+                g["lr"] = g["base_lr"] * factor
             with torch.autocast(device.type, enabled=use_amp):
                 outputs, temporal = (ddp or model)(batch, temporal, stage=stage)
                 losses = model.loss(outputs, batch, stage)
@@ -329,50 +434,96 @@ def train(
             scaler.update()
             step += 1
             pos += 1
-            rec = {
-                "stage": stage,
-                "step": step,
-                "loss": float(losses["total"].detach()),
-                "grad_norm": grad_norm,
-            }
+            rec = {"stage": stage, "step": step, "lr": lr * factor, "loss": float(losses["total"].detach()),
+                   "grad_norm": grad_norm}  # fmt: skip
             rec.update({k: float(v.detach()) for k, v in losses.items() if k != "total"})
             history.append(rec)
+            if board is not None:
+                for key, value in rec.items():
+                    if key not in ("stage", "step"):
+                        board.add_scalar(f"stage{stage}/{key}", value, step)
             bar.set_postfix(loss=f"{rec['loss']:.3f}")
             bar.update()
             if rank == 0 and (step % cfg.checkpoint_every == 0 or step == total):
-                _save(ckpt_path, {"model": model.state_dict(), "optimizer": opt.state_dict(), "stage": stage,
-                                  "step": step, "config": asdict(cfg), "history": history})  # fmt: skip
+                save(
+                    {"model": model.state_dict(), "optimizer": opt.state_dict(), "stage": stage, "step": step}
+                )
         bar.close()
         dt = time.perf_counter() - t_stage
         done = step - (start_step if stage == start_stage else 0)
         say(f"stage {stage}: {done} steps in {dt:.1f} s ({dt / max(done, 1):.3f} s/step, "
-            f"{steps_per_epoch} steps/epoch)")  # fmt: skip
+            f"{steps_per_epoch} steps/epoch on {world} rank(s))")  # fmt: skip
         if rank == 0:
-            _save(ckpt_path, {"model": model.state_dict(), "stage": stage + 1, "step": 0,
-                              "config": asdict(cfg), "history": history})  # fmt: skip
+            save({"model": model.state_dict(), "stage": stage + 1, "step": 0})
         state_payload = None
         start_step = 0
+    if board is not None:
+        board.close()
     final = work / "model.pt"
+    digests = _check_in_step(model) if dist else [weights_digest(model.state_dict())]
     if rank == 0:
         _save(final, {"model": model.state_dict(), "config": asdict(cfg), "model_config": _model_cfg_dict(model),
                       "history": history, "seconds": time.perf_counter() - t_start,
-                      "steps_per_epoch": steps_per_epoch})  # fmt: skip
+                      "steps_per_epoch": steps_per_epoch, "world_size": world,
+                      "rank_digests": digests})  # fmt: skip
     if dist:
+        torch.distributed.barrier()
         torch.distributed.destroy_process_group()
     return final
+
+
+def weights_digest(state: dict[str, torch.Tensor]) -> str:
+    """SHA-1 of a state dict (every parameter and buffer, in name order): equal digests, equal models."""
+    import hashlib
+
+    h = hashlib.sha1()
+    for name, t in sorted(state.items()):
+        h.update(name.encode())
+        h.update(t.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+def _agree_max(value: int, dist: bool) -> int:
+    """The largest of every rank's ``value`` (the value itself in one process)."""
+    if not dist:
+        return value
+    t = torch.tensor([value], dtype=torch.long)
+    if torch.distributed.get_backend() == "nccl":
+        t = t.cuda()
+    torch.distributed.all_reduce(t, op=torch.distributed.ReduceOp.MAX)
+    return int(t.item())
+
+
+def _check_in_step(model: nn.Module) -> list[str]:
+    """Every rank's weights digest (recorded in ``model.pt``), after averaging the floating-point
+    buffers (BatchNorm running statistics: DDP hands rank 0's to every rank at the start of a
+    forward, so after the last one they differ). DDP keeps the parameters equal; a rank whose
+    parameters drifted (a bug, not bad luck) is an error."""
+    world = torch.distributed.get_world_size()
+    with torch.no_grad():
+        for buf in model.buffers():
+            if buf.is_floating_point():
+                torch.distributed.all_reduce(buf)
+                buf /= world
+    digests: list[str | None] = [None] * torch.distributed.get_world_size()
+    torch.distributed.all_gather_object(digests, weights_digest(model.state_dict()))
+    if len(set(digests)) != 1:
+        raise RuntimeError(f"distributed training: the ranks' weights differ ({digests})")
+    return [str(d) for d in digests]
 
 
 def _model_cfg_dict(model: nn.Module) -> dict:
     return json.loads(json.dumps(asdict(model.cfg), default=list))
 
 
-def _init_distributed() -> bool:
+def _init_distributed(device: torch.device) -> bool:
+    """Join the process group ``torchrun`` set up (NCCL for CUDA, gloo for the CPU); False alone."""
     if int(os.environ.get("WORLD_SIZE", "1")) <= 1:
         return False
-    backend = "nccl" if torch.cuda.is_available() else "gloo"
-    torch.distributed.init_process_group(backend)
-    if torch.cuda.is_available():
-        torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", 0)))
+    if device.type == "cuda":
+        torch.cuda.set_device(device)
+    if not torch.distributed.is_initialized():
+        torch.distributed.init_process_group("nccl" if device.type == "cuda" else "gloo")
     return True
 
 
@@ -380,10 +531,23 @@ def load_model(checkpoint: str | os.PathLike[str], device: str = "cpu") -> tuple
     """A trained model from ``model.pt`` (or ``checkpoint.pt``) and its training config."""
     payload = load_payload(checkpoint, map_location=device)
     cfg = payload["config"]
-    model = build_model(
-        cfg["preset"], **(ABLATIONS[cfg["ablation"]] | model_overrides(cfg.get("model_overrides", {})))
-    )
-    model.load_state_dict(payload["model"])
+    if cfg.get("ablation") not in ABLATIONS:
+        raise BeyondSightError(
+            f"{checkpoint}: field 'config.ablation': unknown ablation {cfg.get('ablation')!r}"
+        )
+    try:
+        model = build_model(
+            str(cfg.get("preset")),
+            **(ABLATIONS[cfg["ablation"]] | model_overrides(cfg.get("model_overrides", {}))),
+        )
+        model.load_state_dict(payload["model"])
+    except (BeyondSightError, TypeError, ValueError) as e:
+        raise BeyondSightError(f"{checkpoint}: field 'config': {e}") from None
+    except RuntimeError as e:  # weights of another shape or with missing keys
+        first = str(e).strip().splitlines()[0][:200]
+        raise BeyondSightError(
+            f"{checkpoint}: field 'model': the weights do not fit the model ({first})"
+        ) from None
     model.to(device).eval()
     return model, cfg
 

@@ -16,12 +16,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..core.classes import DETECTION_NAMES
+from ..core.classes import DETECTION_NAMES, TRACKING_NAMES
 from ..core.errors import BeyondSightError
 from ..core.geometry import yaw_to_quaternion
 from ..core.io import write_text_atomic
 from .dataset import Frame, SceneDataset
-from .loop import ABLATIONS, collate, load_model
+from .loop import ABLATIONS, collate, load_model, resolve_device
 
 
 def _attribute(name: str, speed: float) -> str:
@@ -65,6 +65,8 @@ def _to_global(frame: Frame, det: dict, with_observability: bool = True) -> list
             rec["observability_score"] = float(obs[i])
         if tracks[i] >= 0:
             rec["tracking_id"] = f"{frame.scene}-{int(tracks[i])}"
+            if name in TRACKING_NAMES:
+                rec["tracking_name"] = name
         if trajs is not None:
             tx = ego_t[0] + c * trajs[i, ..., 0] - s * trajs[i, ..., 1]
             ty = ego_t[1] + s * trajs[i, ..., 0] + c * trajs[i, ..., 1]
@@ -87,7 +89,10 @@ def predict(
     """Results of a checkpoint on a split, as the nuScenes submission dict (plus trajs and plans)."""
     from ..core.progress import progress_bar
 
-    if device == "cpu":
+    if batch_size < 1:
+        raise BeyondSightError(f"--batch-size must be at least 1, got {batch_size}")
+    device = resolve_device(device)
+    if device.type == "cpu":
         torch.set_num_threads(1)  # see `loop.train`: small ops, thread hand-offs dominate
     model, cfg = load_model(checkpoint, device)
     aware = ABLATIONS[cfg["ablation"]]["temporal_prior"]
@@ -123,6 +128,20 @@ def predict(
         "results": results,
         "plans": plans,
     }  # fmt: skip
+
+
+def tracking_results(results: dict) -> dict:
+    """The devkit's tracking submission from `predict`'s results: the boxes the model tracks (a
+    ``tracking_id``) of the seven tracking classes, each with ``tracking_name`` and
+    ``tracking_score`` (= detection score); every sample present, possibly empty. The devkit's
+    `TrackingEval` reads it as it is (it refuses boxes of other classes or without an id)."""
+    keep = ("sample_token", "translation", "size", "rotation", "velocity", "tracking_id")
+    out = {
+        tok: [{k: b[k] for k in keep} | {"tracking_name": b["detection_name"], "tracking_score": b["detection_score"]}
+              for b in boxes if "tracking_id" in b and b["detection_name"] in TRACKING_NAMES]
+        for tok, boxes in results["results"].items()
+    }  # fmt: skip
+    return {"meta": results["meta"], "results": out}
 
 
 def write_results(results: dict, out: str | os.PathLike[str]) -> Path:
