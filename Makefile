@@ -4,14 +4,17 @@ VENV := .venv
 BIN := $(VENV)/bin
 WORK ?= work
 STAMP := $(VENV)/.installed
+# the torch to install first: the CPU build by default (pip takes it from the local disk where it
+# lies there); a CUDA build e.g. TORCH="torch==2.13.0 --index-url https://download.pytorch.org/whl/cu126"
+TORCH ?= torch==2.13.0
 
 .PHONY: venv demo demo-quick test lint bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	# torch first, pinned: the CPU build on this machine's disk; nothing may pull a CUDA build
-	$(BIN)/pip install -q torch==2.13.0
+	# torch first, pinned (TORCH): otherwise a dependency could pull a multi-GB CUDA build
+	$(BIN)/pip install -q $(TORCH)
 	$(BIN)/pip install -q -e '.[model,tracking,dev]'
 	touch $(STAMP)
 

@@ -204,6 +204,9 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-steps", type=int, default=None, help="cap each stage (smoke runs)")
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--device", default=d.device)
+    p.add_argument("--pretrained", default=None, metavar="PATH",
+                   help="ResNet-50 weights for a camera preset: a torchvision state dict or a SparseDrive "
+                   "checkpoint (see README)")  # fmt: skip
     p.add_argument("--resume", action="store_true", help="continue from WORK_DIR/checkpoint.pt")
     p.add_argument("--model-override", action="append", default=[], metavar="KEY=JSON",
                    help="override a ModelConfig field, e.g. ffn_ratio=2 (repeatable)")  # fmt: skip
@@ -222,6 +225,7 @@ def _run_train(args: argparse.Namespace) -> None:
         lr_stage1=lr1, lr_stage2=lr2, warmup_iters=args.warmup, weight_decay=args.weight_decay,
         grad_clip=args.grad_clip, amp=args.amp, threads=args.threads, checkpoint_every=args.checkpoint_every,
         seed=args.seed, device=args.device, model_overrides=_overrides(args.model_override),
+        pretrained=args.pretrained,
     )  # fmt: skip
     out = train(args.dataroot, args.version, args.work_dir, cfg, resume=args.resume, progress=True, log=print)
     import os

@@ -150,7 +150,9 @@ def test_splits_from_file_or_devkit(tmp_path):
     write_tiny(tmp_path, extra={"splits.json": {"train": ["scene-0"], "val": ["scene-1"]}})
     assert load_splits(tmp_path, "v1.0-tiny") == {"train": ["scene-0"], "val": ["scene-1"]}
     mini = load_splits(tmp_path, "v1.0-mini")
-    assert set(mini) == {"mini_train", "mini_val"} and len(mini["mini_train"]) == 8
+    assert set(mini) == {"mini_train", "mini_val", "train", "val"} and len(mini["mini_train"]) == 8
+    # the defaults (train / val) work on the mini copy: they name its own two splits
+    assert mini["train"] == mini["mini_train"] and mini["val"] == mini["mini_val"]
     trainval = load_splits(tmp_path, "v1.0-trainval")
     assert (len(trainval["train"]), len(trainval["val"])) == (700, 150)
     with pytest.raises(VersionError, match=r"v1\.0-other"):

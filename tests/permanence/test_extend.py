@@ -281,6 +281,7 @@ def test_prior_is_trained_once_and_reused(tmp_path: Path) -> None:
     logs: list[str] = []
     extend(tmp_path, "v1.0-hand", workers=1, log=logs.append)
     extend(tmp_path, "v1.0-hand", workers=1, log=logs.append)
+    logs = [m for m in logs if m.startswith("forecasting prior")]
     assert logs[0].startswith("forecasting prior: trained") and logs[1].startswith(
         "forecasting prior: reused"
     )
@@ -290,4 +291,14 @@ def test_prior_is_trained_once_and_reused(tmp_path: Path) -> None:
     cache.write_bytes(cache.read_bytes()[:100])
     logs.clear()
     extend(tmp_path, "v1.0-hand", workers=1, log=logs.append)
-    assert logs[0].startswith("forecasting prior: trained")
+    assert [m for m in logs if m.startswith("forecasting prior")][0].startswith("forecasting prior: trained")
+
+
+def test_a_missing_map_expansion_is_warned_about_and_recorded(tmp_path: Path, sim_root: Path) -> None:
+    build_version(tmp_path, {"s0": (10, [car(moving([0, 1, 2, 3, 7, 8, 9]))]), "s1": (4, [])})
+    logs: list[str] = []
+    out = extend(tmp_path, "v1.0-hand", workers=1, log=logs.append)
+    assert any(m.startswith("warning: no map expansion") and "expansion/x.json" in m for m in logs)
+    assert json.loads((out / "stats.json").read_text())["maps_missing"] == ["x"]
+    # the simulator writes its own map json beside each raster: nothing is missing
+    assert json.loads((sim_root / "v1.0-sim-permanence" / "stats.json").read_text())["maps_missing"] == []

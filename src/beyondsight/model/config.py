@@ -65,6 +65,9 @@ class CameraConfig:
     #: (H, W) of the network input.
     image_size: tuple[int, int] = (256, 704)
     backbone: Literal["resnet50"] = "resnet50"
+    #: bottleneck blocks per ResNet stage: (3, 4, 6, 3) is ResNet-50; fewer (e.g. (1, 1, 1, 1)) make
+    #: a small network of the same layout for tests and smoke runs.
+    layers: tuple[int, int, int, int] = (3, 4, 6, 3)
     fpn_channels: int = 256
     strides: tuple[int, ...] = (4, 8, 16, 32)
 

@@ -178,11 +178,16 @@ class _TorchvisionResNet50(nn.Module):
         return [c2, c3, c4, n.layer4(c4)]
 
 
-def resnet50_backbone() -> nn.Module:
-    """torchvision's ResNet-50 when torchvision is importable, else the hand-written one."""
+def resnet50_backbone(layers: tuple[int, ...] = (3, 4, 6, 3)) -> nn.Module:
+    """torchvision's ResNet-50 when torchvision imports, else the hand-written one (same keys as
+    torchvision's, without ``fc``). A torchvision built for another torch (e.g. its CUDA wheel next
+    to the CPU torch) fails on import with a RuntimeError; that falls back too."""
+    if tuple(layers) != (3, 4, 6, 3):
+        return ResNet50(tuple(layers))
     try:
         import torchvision  # noqa: F401
-    except ImportError:
+        from torchvision.models import resnet50  # noqa: F401
+    except (ImportError, RuntimeError, OSError):
         return ResNet50()
     return _TorchvisionResNet50()
 
@@ -208,7 +213,7 @@ class CameraEncoder(nn.Module):
     def __init__(self, cfg: CameraConfig, backbone: nn.Module | None = None) -> None:
         super().__init__()
         self.cfg = cfg
-        self.backbone = resnet50_backbone() if backbone is None else backbone
+        self.backbone = resnet50_backbone(cfg.layers) if backbone is None else backbone
         channels = tuple(self.backbone.out_channels)
         if len(channels) != len(cfg.strides):
             raise ValueError(f"backbone gives {len(channels)} levels, config expects {len(cfg.strides)}")

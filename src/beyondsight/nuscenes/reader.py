@@ -297,8 +297,10 @@ def scene_samples(nusc: NuScenes, scene_name: str) -> list[dict]:
 def load_splits(dataroot: str | os.PathLike[str], version: str) -> dict[str, list[str]]:
     """Split name -> scene names: the version's ``splits.json``, else the devkit's official splits.
 
-    Without ``splits.json``: ``v1.0-mini`` -> mini_train / mini_val; ``v1.0-trainval`` -> train / val;
-    ``v1.0-test`` -> test. Anything else is a `VersionError`.
+    Without ``splits.json``: ``v1.0-mini`` -> mini_train / mini_val, also under the names train /
+    val so that every default works on the mini copy (note: mini_train holds two scenes of the
+    official val split); ``v1.0-trainval`` -> train / val; ``v1.0-test`` -> test.
+    Anything else is a `VersionError`.
     """
     folder = Path(dataroot) / version
     path = folder / "splits.json"
@@ -322,4 +324,7 @@ def load_splits(dataroot: str | os.PathLike[str], version: str) -> dict[str, lis
         names = ("test",)
     else:
         raise VersionError(f"no splits.json in {folder}, and {version!r} is not a real nuScenes version")
-    return {name: list(official[name]) for name in names}
+    splits = {name: list(official[name]) for name in names}
+    if "mini" in version:
+        splits |= {"train": splits["mini_train"], "val": splits["mini_val"]}
+    return splits

@@ -181,6 +181,23 @@ def _scene_map(work: SceneWork, kind: str) -> DrivableFn | MapContext | None:
     return _map_cached(kind, root, json.dumps(rec, sort_keys=True), location)
 
 
+def missing_map_expansions(works: list[SceneWork]) -> list[str]:
+    """Locations whose scenes have a nuScenes map raster but no map expansion (the simulator writes
+    its own map json instead): the labels are then made without map context, which is worth a
+    warning, since real nuScenes users download the expansion separately."""
+    missing = set()
+    for w in works:
+        if w.map_spec is None:
+            continue
+        root, rec, location = w.map_spec
+        if (
+            not (Path(root) / rec["filename"]).with_suffix(".json").exists()
+            and not (Path(root) / "maps" / "expansion" / f"{location}.json").exists()
+        ):
+            missing.add(location)
+    return sorted(missing)
+
+
 def scene_drivable(work: SceneWork) -> DrivableFn | None:
     """The drivable-area test of the scene's map, or None without a map."""
     return _scene_map(work, "drivable")  # type: ignore[return-value]
@@ -498,6 +515,13 @@ def extend(
     works = scene_works(nusc, tracks, dataroot)
     splits = load_splits(dataroot, version)
     train = set(splits.get("train", splits.get("mini_train", [])))
+    missing_maps = missing_map_expansions(works)
+    for location in missing_maps:
+        say(
+            f"warning: no map expansion {dataroot / 'maps' / 'expansion' / (location + '.json')}: scenes at "
+            f"{location} get no map features in the forecasting prior and no drivable-area check (install "
+            "the nuScenes map expansion into maps/expansion/)"
+        )
     # one BLAS thread: a multithreaded matrix product sums in another order (last-digit differences,
     # seen as 1e-13 m), and the labels must be the same bytes on every machine, since the demo's
     # committed checkpoints are keyed by their SHA-1; the forked workers inherit the limit
@@ -544,6 +568,7 @@ def extend(
         stats["truth"] = truth
     stats["seconds"] = round(time.perf_counter() - t_start, 2)
     stats["prior"] = how
+    stats["maps_missing"] = missing_maps
     extra: dict[str, object] = {"stats.json": stats}
     splits_file = dataroot / version / "splits.json"
     if splits_file.exists():  # the simulator's splits travel with the data (real nuScenes: the devkit's)

@@ -33,3 +33,5 @@ class TrainConfig:
     amp: bool = True
     threads: int | None = None
     model_overrides: dict = field(default_factory=dict)
+    #: ImageNet / SparseDrive weights for a camera model's ResNet (`model.pretrained`); not read on resume.
+    pretrained: str | None = None

@@ -27,6 +27,7 @@ from ..core.constants import US_PER_S
 from ..core.ego import driving_command
 from ..core.geometry import NDArrayFloat, quaternion_to_yaw, se3_inverse, se3_matrix, transform_points
 from ..nuscenes.reader import annotation_velocities, load_nuscenes, load_splits
+from .cameras import CameraView, ImageAug, keyframe_views, load_views
 
 TRAIN_RANGE_M = 55.0
 FUTURE_STEPS = 12
@@ -58,6 +59,8 @@ class Frame:
     prev_to_cur: NDArrayFloat  # (4, 4)
     dt: float
     scene_start: bool
+    images: np.ndarray | None = None  # (6, 3, H, W) normalised, camera input only
+    lidar2img: NDArrayFloat | None = None  # (6, 4, 4) ego frame -> network-input pixels
 
 
 @dataclass
@@ -69,6 +72,7 @@ class _Scene:
     ego: NDArrayFloat  # (K, 4, 4) ego -> global
     lidar_to_ego: NDArrayFloat  # (K, 4, 4)
     ann_rows: list[np.ndarray]  # per keyframe: rows into the annotation arrays
+    views: list[list[CameraView]]  # per keyframe: the six cameras (camera input only)
 
 
 #: the driving command of an ego future (kept under this name for the training code)
@@ -85,8 +89,12 @@ class SceneDataset:
         split: str,
         point_range: tuple[float, ...] = (-51.2, -51.2, -3.0, 51.2, 51.2, 5.0),
         observability_aware: bool = True,
+        image_size: tuple[int, int] | None = None,
     ) -> None:
+        """``image_size`` (H, W): load the six camera images at that size (`cameras`) instead of
+        the LiDAR points."""
         self.dataroot = Path(dataroot)
+        self.image_size = tuple(image_size) if image_size is not None else None
         self.version = version
         self.point_range = point_range
         self.observability_aware = observability_aware
@@ -120,7 +128,7 @@ class SceneDataset:
         for sc in nusc.scene:
             if sc["name"] not in wanted:
                 continue
-            toks, ts, files, ego, l2e, rows = [], [], [], [], [], []
+            toks, ts, files, ego, l2e, rows, views = [], [], [], [], [], [], []
             tok = sc["first_sample_token"]
             while tok:
                 s = nusc.get("sample", tok)
@@ -134,9 +142,11 @@ class SceneDataset:
                 l2e.append(se3_matrix(cs["translation"], cs["rotation"]))
                 r = np.array(ann_of_sample.get(tok, []), dtype=np.int64)
                 rows.append(r[self.label[r] >= 0] if len(r) else r)
+                if self.image_size is not None:
+                    views.append(keyframe_views(nusc, s, se3_inverse(ego[-1]), self.dataroot))
                 tok = s["next"]
             self.scenes.append(
-                _Scene(sc["name"], toks, np.array(ts), files, np.array(ego), np.array(l2e), rows)
+                _Scene(sc["name"], toks, np.array(ts), files, np.array(ego), np.array(l2e), rows, views)
             )
         # the next annotation of the same instance at each later keyframe, for futures
         self._ann_at = {}
@@ -151,13 +161,22 @@ class SceneDataset:
     def scene_lengths(self) -> list[int]:
         return [len(s.sample_tokens) for s in self.scenes]
 
-    def frame(self, scene_idx: int, k: int) -> Frame:
+    def frame(self, scene_idx: int, k: int, image_aug: ImageAug | None = None, sensors: bool = True) -> Frame:
+        """Keyframe ``k`` of scene ``scene_idx``; ``image_aug`` the camera augmentation (None: the
+        test-time transform; ignored for LiDAR input); ``sensors=False`` skips reading points and
+        images (targets only)."""
         sc = self.scenes[scene_idx]
         ego = sc.ego[k]
         to_ego = se3_inverse(ego)
         eyaw = float(np.arctan2(ego[1, 0], ego[0, 0]))
-        # points: sensor -> ego, cropped
-        raw = np.fromfile(sc.lidar_files[k], dtype=np.float32).reshape(-1, 5)
+        images = lidar2img = None
+        if not sensors:
+            raw = np.zeros((0, 5), dtype=np.float32)
+        elif self.image_size is not None:
+            images, lidar2img = load_views(sc.views[k], self.image_size, image_aug)
+            raw = np.zeros((0, 5), dtype=np.float32)  # the camera model reads no points
+        else:  # points: sensor -> ego, cropped
+            raw = np.fromfile(sc.lidar_files[k], dtype=np.float32).reshape(-1, 5)
         pts = np.concatenate([transform_points(sc.lidar_to_ego[k], raw[:, :3]), raw[:, 3:]], axis=1)
         x0, y0, z0, x1, y1, z1 = self.point_range
         keep = (
@@ -210,7 +229,8 @@ class SceneDataset:
             points=pts.astype(np.float32), boxes=boxes, labels=self.label[rows], observable=observable,
             track_ids=self.instance[rows], future=future, future_mask=fmask, ego_future=ego_future,
             ego_future_mask=emask, ego_status=ego_status, command=command_from_future(ego_future, emask),
-            prev_to_cur=prev_to_cur, dt=dt, scene_start=k == 0,
+            prev_to_cur=prev_to_cur, dt=dt, scene_start=k == 0, images=images,
+            lidar2img=None if lidar2img is None else lidar2img.astype(np.float32),
         )  # fmt: skip
 
     @staticmethod

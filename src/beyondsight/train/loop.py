@@ -42,13 +42,13 @@ from .dataset import Frame, SceneDataset
 def model_overrides(overrides: dict) -> dict:
     """Overrides as stored in JSON (nested ``bev`` / ``loss`` as dicts, lists for tuples) -> `ModelConfig`
     fields; ``loss`` overrides only the fields it names."""
-    from ..model.config import BEVConfig, LossConfig
+    from ..model.config import BEVConfig, CameraConfig, LossConfig
 
     def tuples(d: dict) -> dict:
         return {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
 
     out = tuples(dict(overrides))
-    for key, kind in (("bev", BEVConfig), ("loss", LossConfig)):
+    for key, kind in (("bev", BEVConfig), ("loss", LossConfig), ("camera", CameraConfig)):
         if isinstance(out.get(key), dict):
             known = {f.name for f in dataclasses.fields(kind)}
             unknown = sorted(set(out[key]) - known)
@@ -81,6 +81,8 @@ def collate(frames: list[Frame], device: torch.device | str = "cpu") -> Batch:
         gt_future_mask=[t(f.future_mask, torch.bool) for f in frames],
         ego_future=t(np.stack([f.ego_future for f in frames])),
         ego_future_mask=t(np.stack([f.ego_future_mask for f in frames]), torch.bool),
+        images=None if frames[0].images is None else t(np.stack([f.images for f in frames])),
+        lidar2img=None if frames[0].lidar2img is None else t(np.stack([f.lidar2img for f in frames])),
     ).to(device)
 
 
@@ -152,7 +154,7 @@ def _anchors(ds: SceneDataset, model: nn.Module, seed: int) -> None:
     boxes, trajs, plans = [], {c: [] for c in range(cfg.num_classes)}, {c: [] for c in range(3)}
     for si, n in enumerate(ds.scene_lengths()):
         for k in range(0, n, 2):
-            f = ds.frame(si, k)
+            f = ds.frame(si, k, sensors=False)
             boxes.append(f.boxes)
             full = f.future_mask.all(axis=1)
             c, s = np.cos(f.boxes[:, 6]), np.sin(f.boxes[:, 6])
@@ -179,6 +181,21 @@ def _anchors(ds: SceneDataset, model: nn.Module, seed: int) -> None:
         for c in range(3)
     ])  # fmt: skip
     model.set_anchors(det, motion, plan)
+
+
+def camera_input_size(model_cfg) -> tuple[int, int] | None:
+    """(H, W) of the camera images a model reads, or None for a LiDAR model."""
+    return tuple(model_cfg.camera.image_size) if model_cfg.input == "camera" else None
+
+
+def _image_aug(ds: SceneDataset, seed: int, epoch: int, scene: int):
+    """The camera augmentation of one scene in one epoch: one draw for the whole stream, so the
+    frames of a sequence agree (SparseDrive); None for LiDAR input."""
+    if ds.image_size is None:
+        return None
+    from .cameras import draw_image_aug
+
+    return draw_image_aug(np.random.default_rng([seed, epoch, scene]))
 
 
 def _param_groups(model: nn.Module, lr: float, mult: float, wd: float) -> list[dict]:
@@ -319,6 +336,8 @@ def train(
     _check_schedule(cfg)
     switches = ABLATIONS[cfg.ablation]
     model_config(cfg.preset, **(switches | model_overrides(cfg.model_overrides)))  # bad names fail here
+    if cfg.pretrained and not Path(cfg.pretrained).is_file():
+        raise BeyondSightError(f"--pretrained {cfg.pretrained}: no such file")
     local_rank = int(os.environ.get("LOCAL_RANK", 0))
     device = resolve_device(cfg.device, local_rank)
     work = Path(work_dir)
@@ -336,7 +355,8 @@ def train(
 
     model = build_model(cfg.preset, **(switches | model_overrides(cfg.model_overrides)))
     aware = switches["temporal_prior"] or switches["posterior_fusion"]
-    ds = SceneDataset(dataroot, version, cfg.split, model.cfg.point_cloud_range, observability_aware=aware)
+    ds = SceneDataset(dataroot, version, cfg.split, model.cfg.point_cloud_range, observability_aware=aware,
+                      image_size=camera_input_size(model.cfg))  # fmt: skip
     if not ds.scenes:
         raise BeyondSightError(f"{version} split {cfg.split!r} has no scenes")
     lengths = ds.scene_lengths()
@@ -348,6 +368,12 @@ def train(
         _check_resume(state_payload, cfg, ckpt_path)
     else:
         _anchors(ds, model, cfg.seed)
+        if cfg.pretrained:
+            from ..model.pretrained import load_pretrained_backbone
+
+            say(
+                f"loaded {load_pretrained_backbone(model, cfg.pretrained)} backbone tensors from {cfg.pretrained}"
+            )
     model.to(device)
     # stage 1 leaves the motion head unused, so DDP must tolerate unused parameters
     ddp = (
@@ -414,7 +440,9 @@ def train(
                 epoch += 1
                 schedule = stream_schedule(local_lengths, cfg.batch_size, cfg.seed, epoch, steps_per_epoch)
                 pos = 0
-            frames = [ds.frame(mine[si], k) for si, k in schedule[pos]]
+            frames = [
+                ds.frame(mine[si], k, _image_aug(ds, cfg.seed, epoch, mine[si])) for si, k in schedule[pos]
+            ]
             if temporal is None:  # (re)start: every stream begins a fresh temporal state
                 for f in frames:
                     f.scene_start = True

@@ -21,7 +21,7 @@ from ..core.errors import BeyondSightError
 from ..core.geometry import yaw_to_quaternion
 from ..core.io import write_text_atomic
 from .dataset import Frame, SceneDataset
-from .loop import ABLATIONS, collate, load_model, resolve_device
+from .loop import ABLATIONS, camera_input_size, collate, load_model, resolve_device
 
 
 def _attribute(name: str, speed: float) -> str:
@@ -96,7 +96,8 @@ def predict(
         torch.set_num_threads(1)  # see `loop.train`: small ops, thread hand-offs dominate
     model, cfg = load_model(checkpoint, device)
     aware = ABLATIONS[cfg["ablation"]]["temporal_prior"]
-    ds = SceneDataset(dataroot, version, split, model.cfg.point_cloud_range, observability_aware=aware)
+    ds = SceneDataset(dataroot, version, split, model.cfg.point_cloud_range, observability_aware=aware,
+                      image_size=camera_input_size(model.cfg))  # fmt: skip
     results: dict[str, list[dict]] = {}
     plans: dict[str, list[list[float]]] = {}
     order = list(range(len(ds.scenes)))
@@ -123,7 +124,7 @@ def predict(
                 bar.update()
     bar.close()
     return {
-        "meta": {"use_lidar": True, "use_camera": False, "use_radar": False, "use_map": False,
+        "meta": {"use_lidar": camera_input_size(model.cfg) is None, "use_camera": camera_input_size(model.cfg) is not None, "use_radar": False, "use_map": False,
                  "use_external": False, "checkpoint": str(checkpoint), "ablation": cfg["ablation"]},
         "results": results,
         "plans": plans,
