@@ -291,7 +291,7 @@ def test_prior_is_trained_once_and_reused(tmp_path: Path) -> None:
     cache.write_bytes(cache.read_bytes()[:100])
     logs.clear()
     extend(tmp_path, "v1.0-hand", workers=1, log=logs.append)
-    assert [m for m in logs if m.startswith("forecasting prior")][0].startswith("forecasting prior: trained")
+    assert next(m for m in logs if m.startswith("forecasting prior")).startswith("forecasting prior: trained")
 
 
 def test_a_missing_map_expansion_is_warned_about_and_recorded(tmp_path: Path, sim_root: Path) -> None:
