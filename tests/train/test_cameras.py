@@ -96,13 +96,64 @@ def test_a_missing_camera_is_a_one_line_error(tmp_path: Path) -> None:
         SceneDataset(tmp_path, "v1.0-hand", "train", image_size=FINAL)
 
 
-def test_the_camera_preset_trains_and_predicts_on_the_tiny_copy(root: Path, tmp_path: Path) -> None:
-    cfg = TrainConfig(preset="nuscenes-r50", batch_size=1, max_steps=2, model_overrides=TINY_CAMERA, seed=1)
-    ckpt = train(root, "v1.0-hand-permanence", tmp_path / "w", cfg)
-    payload = torch.load(ckpt, weights_only=True)
+@pytest.fixture(scope="module")
+def camera_model(root: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    # every box tracked (an untrained model's scores are below the default tracking threshold)
+    over = TINY_CAMERA | {"tracking_threshold": 0.0}
+    cfg = TrainConfig(preset="nuscenes-r50", batch_size=1, max_steps=2, model_overrides=over, seed=1)
+    return train(root, "v1.0-hand-permanence", tmp_path_factory.mktemp("camera-model"), cfg)
+
+
+def test_the_camera_preset_trains_and_predicts_on_the_tiny_copy(root: Path, camera_model: Path) -> None:
+    payload = torch.load(camera_model, weights_only=True)
     assert all(np.isfinite(h["loss"]) for h in payload["history"]) and len(payload["history"]) == 4
-    res = predict(ckpt, root, "v1.0-hand-permanence", "val", batch_size=1)
+    res = predict(camera_model, root, "v1.0-hand-permanence", "val", batch_size=1)
     assert res["meta"]["use_camera"] and not res["meta"]["use_lidar"]
     metrics = evaluate(export_gt(root, "v1.0-hand-permanence", "val"), res)
-    assert "detection" in metrics
+    assert "detection" in metrics and "tracking" in metrics
     json.dumps(metrics)
+
+
+def _gt_as_results(gt: dict, template: dict) -> dict:
+    """predict's result layout with the GT boxes in place of the model's (tracked by instance), so
+    that the tracking metrics have something to match."""
+    results = {
+        tok: [{"sample_token": tok, "translation": b["translation"], "size": b["size"], "rotation": b["rotation"],
+               "velocity": b["velocity"], "detection_name": b["detection_name"], "detection_score": 0.9,
+               "attribute_name": b["attribute_name"], "tracking_id": b["instance_token"],
+               "tracking_name": b["detection_name"]}
+              for b in s["boxes"] if b["num_pts"] > 0]
+        for tok, s in gt["samples"].items()
+    }  # fmt: skip
+    return {"meta": template["meta"], "results": results}
+
+
+@pytest.mark.parametrize("source", ["predict", "ground truth"])
+def test_the_devkits_tracking_eval_scores_the_tracking_file_as_evaluate_does(
+    root: Path, camera_model: Path, tmp_path: Path, source: str
+) -> None:
+    from nuscenes.eval.common.config import config_factory
+    from nuscenes.eval.tracking.evaluate import TrackingEval
+
+    from beyondsight.train.predict import tracking_results, write_results
+
+    gt = export_gt(root, "v1.0-hand-permanence", "val")
+    res = predict(camera_model, root, "v1.0-hand-permanence", "val", batch_size=1)
+    if source == "ground truth":
+        res = _gt_as_results(gt, res)
+    path = write_results(tracking_results(res), tmp_path / "tracking.json")
+    # the devkit reads custom splits from VERSION/splits.json under names it does not predefine
+    splits_file = root / "v1.0-hand-permanence" / "splits.json"
+    splits = json.loads(splits_file.read_text())
+    splits_file.write_text(json.dumps(splits | {"tiny_val": splits["val"]}))
+    try:
+        devkit = TrackingEval(config_factory("tracking_nips_2019"), str(path), "tiny_val", str(tmp_path / "out"),
+                              "v1.0-hand-permanence", str(root), verbose=False).main()  # fmt: skip
+    finally:
+        splits_file.write_text(json.dumps(splits))
+    ours = evaluate(gt, res)["tracking"]["nuscenes"]
+    if source == "ground truth":
+        assert devkit["recall"] == 1.0 and devkit["amota"] > 0.5  # the GT tracks itself
+    for key in ("amota", "amotp", "recall", "mota", "ids"):
+        a, b = devkit[key], ours[key]
+        assert (a is None and b is None) or np.isclose(a, b, atol=1e-9, equal_nan=True), (key, a, b)
