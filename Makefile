@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed
 # lies there); a CUDA build e.g. TORCH="torch==2.13.0 --index-url https://download.pytorch.org/whl/cu126"
 TORCH ?= torch==2.13.0
 
-.PHONY: venv demo demo-quick test lint bench clean
+.PHONY: venv demo demo-quick test test-fast lint bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -29,7 +29,13 @@ demo-quick: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/ruff format --check src tests benchmarks
-	$(BIN)/pytest
+	# one worker per core; worksteal balances the few long end-to-end tests
+	$(BIN)/pytest -n 2 --dist worksteal
+
+# the same without the `slow` end-to-end tests (demo, persistence, overfit, kill -9, torchrun)
+test-fast: $(STAMP)
+	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/pytest -n 2 --dist worksteal -m "not slow"
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_simulate.py

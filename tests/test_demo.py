@@ -12,6 +12,7 @@ from beyondsight.demo import DemoConfig, demo
 from train_overrides import TINY
 
 
+@pytest.mark.slow
 def test_demo_quick_end_to_end(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     logs: list[str] = []
     cfg = DemoConfig(

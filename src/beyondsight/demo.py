@@ -26,11 +26,16 @@ from pathlib import Path
 
 from .core.errors import BeyondSightError
 from .core.workers import worker_pool
+from .nuscenes.schema import PERMANENCE_SUFFIX
+
+#: the versions the demo writes: the simulation and its permanence extension
+SIM_VERSION = "v1.0-sim"
+PERM_VERSION = SIM_VERSION + PERMANENCE_SUFFIX
 
 MODELS = (
-    ("baseline-standard", "baseline", "v1.0-sim"),
-    ("baseline-permanence", "baseline", "v1.0-sim-permanence"),
-    ("beyondsight", "beyondsight", "v1.0-sim-permanence"),
+    ("baseline-standard", "baseline", SIM_VERSION),
+    ("baseline-permanence", "baseline", PERM_VERSION),
+    ("beyondsight", "beyondsight", PERM_VERSION),
 )
 CHECKPOINTS = Path(__file__).resolve().parents[2] / "checkpoints"
 #: the planner's two settings are sim-small's defaults too; they are named here so that the committed
@@ -77,7 +82,7 @@ def _score_job(args: tuple) -> tuple[dict, dict, dict[str, float]]:
         res = _timed(
             timings,
             f"predict {name}",
-            lambda: predict(out_dir / "model.pt", data, "v1.0-sim-permanence", "val", progress=True),
+            lambda: predict(out_dir / "model.pt", data, PERM_VERSION, "val", progress=True),
         )
         write_results(res, res_path)
     st = res_path.stat()
@@ -177,7 +182,7 @@ MAX_UNASKED_TRAINING_S = 30 * 60
 def training_estimate(data: Path, version: str, cfg: DemoConfig, n_jobs: int) -> tuple[int, float]:
     """(steps per model, wall seconds for ``n_jobs`` models) of the demo's schedule on this data,
     from `TRAIN_S_PER_STEP` and the trainings that run side by side."""
-    splits = json.loads((data / "v1.0-sim" / "splits.json").read_text())
+    splits = json.loads((data / SIM_VERSION / "splits.json").read_text())
     scenes = {r["name"]: r["nbr_samples"] for r in json.loads((data / version / "scene.json").read_text())}
     frames = sum(scenes.get(n, cfg.n_keyframes) for n in splits.get("train", []))
     per_epoch = max(1, -(-frames // max(cfg.batch_size, 1)))
@@ -222,7 +227,7 @@ def demo(
         log(f"[demo] {name}: {timings[name]:.1f} s")
         return out
 
-    if not (data / "v1.0-sim" / "sim_stats.json").exists():
+    if not (data / SIM_VERSION / "sim_stats.json").exists():
         sim_cfg = replace(SimConfig(), n_keyframes=cfg.n_keyframes)
         timed(
             "simulate",
@@ -230,22 +235,22 @@ def demo(
                 data, scenes=cfg.scenes, seed=cfg.seed, config=sim_cfg, overwrite=True, progress=True
             ),
         )
-    if not (data / "v1.0-sim-permanence" / "stats.json").exists():
-        timed("extend", lambda: extend(data, "v1.0-sim", progress=True))
-    perm_stats = json.loads((data / "v1.0-sim-permanence" / "stats.json").read_text())
+    if not (data / PERM_VERSION / "stats.json").exists():
+        timed("extend", lambda: extend(data, SIM_VERSION, progress=True))
+    perm_stats = json.loads((data / PERM_VERSION / "stats.json").read_text())
     log(format_stats(perm_stats))
-    quality = timed("validate", lambda: validate(data, "v1.0-sim"))
+    quality = timed("validate", lambda: validate(data, SIM_VERSION))
     log(format_quality(quality))
-    pairs = timed("fit-tolerance pairs", lambda: tolerance_pairs(data, "v1.0-sim", progress=True))
+    pairs = timed("fit-tolerance pairs", lambda: tolerance_pairs(data, SIM_VERSION, progress=True))
     tol = timed("fit-tolerance", lambda: fit_tolerance_pairs(pairs))
     write_tolerance(tol, work / "tolerance.json")
     figs = work / "figures"
     figs.mkdir(exist_ok=True)
     error_growth(pairs.t, pairs.v, pairs.a, pairs.group, pairs.error, tol, figs / "error_growth.png")
     log(format_coefficients(tol))
-    gt = timed("export-gt", lambda: export_gt(data, "v1.0-sim-permanence", "val"))
+    gt = timed("export-gt", lambda: export_gt(data, PERM_VERSION, "val"))
 
-    runs = list(MODELS) + [(f"ablation-{a}", a, "v1.0-sim-permanence") for a in cfg.ablations]
+    runs = list(MODELS) + [(f"ablation-{a}", a, PERM_VERSION) for a in cfg.ablations]
     sources: dict[str, str] = {}
     jobs, plan = [], []
     for name, ablation, version in runs:
@@ -313,23 +318,23 @@ def demo(
     references = json_safe({"constant-velocity": {"planning": evaluate_constant_velocity(gt)}})
     write_json_atomic(work / "planning_reference.json", references, indent=1)
 
-    occlusion_stats(data, "v1.0-sim-permanence", figs / "occlusion_stats.png")
+    occlusion_stats(data, PERM_VERSION, figs / "occlusion_stats.png")
     retention_curves(
         {n: b["retention"] for n, b in bounds.items()},
         NAMES,
         figs / "retention.png",
         [n for n, _, _ in MODELS],
     )
-    val_scene = json.loads((data / "v1.0-sim" / "splits.json").read_text())["val"][0]
+    val_scene = json.loads((data / SIM_VERSION / "splits.json").read_text())["val"][0]
     plot_scene(
         data,
-        "v1.0-sim-permanence",
+        PERM_VERSION,
         val_scene,
         figs / "scene.png",
         frames=f"0:{cfg.n_keyframes}:{max(cfg.n_keyframes // 4, 1)}",
     )
     timings["total"] = time.perf_counter() - t_all
-    n_val = len(json.loads((data / "v1.0-sim" / "splits.json").read_text()).get("val", []))
+    n_val = len(json.loads((data / SIM_VERSION / "splits.json").read_text()).get("val", []))
     data_note = (f"the embedded simulator, one seed ({cfg.seed}), {cfg.scenes} scenes of {cfg.n_keyframes} keyframes at "
                  f"2 Hz, one 32-beam LiDAR sweep per keyframe (radar: point counts only), no cameras; val: {n_val} scenes, "
                  f"{len(gt['samples'])} samples; LiDAR sim-small models trained on 2 CPU cores")  # fmt: skip
@@ -452,7 +457,7 @@ def export_demo_checkpoint(name: str, data: str | os.PathLike[str], trained: str
     """Commit-ready copy of a demo model trained by `beyondsight train` (fp16, with `checkpoint_meta`)."""
     from .train.loop import export_checkpoint
 
-    version = {n: v for n, _, v in MODELS}.get(name, "v1.0-sim-permanence")
+    version = {n: v for n, _, v in MODELS}.get(name, PERM_VERSION)
     train_config = json.loads((Path(trained).parent / "train_config.json").read_text())
     meta = checkpoint_meta(DemoConfig(), data, version, train_config)
     return export_checkpoint(trained, CHECKPOINTS / name / "model.pt", meta)

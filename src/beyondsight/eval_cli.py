@@ -10,13 +10,13 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from beyondsight.core.constants import DEFAULT_IGNORE_RULE, IGNORE_RULES
-from beyondsight.core.io import check_output_path, write_json_atomic
+from .core.constants import DEFAULT_IGNORE_RULE, IGNORE_RULES
+from .core.io import check_output_path, write_json_atomic
 
 
 def _run_export_gt(args: argparse.Namespace) -> None:
-    from beyondsight.eval.evaluate import json_safe
-    from beyondsight.eval.export_gt import export_gt
+    from .eval.evaluate import json_safe
+    from .eval.export_gt import export_gt
 
     check_output_path(args.out)
     gt = export_gt(args.dataroot, args.version, args.split)
@@ -28,7 +28,7 @@ def _run_export_gt(args: argparse.Namespace) -> None:
 def _run_evaluate(args: argparse.Namespace) -> None:
     from tqdm import tqdm
 
-    from beyondsight.eval.evaluate import evaluate, format_tables
+    from .eval.evaluate import evaluate, format_tables
 
     def progress(it: Any) -> Any:
         return tqdm(it, desc="evaluate", unit="metric", leave=False, disable=None)

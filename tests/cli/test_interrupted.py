@@ -76,6 +76,7 @@ def _same_tree(a: Path, b: Path) -> None:
 
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
+@pytest.mark.slow
 def test_kill_9_during_simulate_and_extend_then_rerun_gives_the_same_bytes(tmp_path: Path) -> None:
     env = os.environ | {"OMP_NUM_THREADS": "1"}
     ref, run = tmp_path / "ref", tmp_path / "run"

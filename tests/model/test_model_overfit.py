@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 from tiny_parts import SMALL
 
@@ -61,6 +62,7 @@ def synthetic_frame(g: torch.Generator) -> tuple[torch.Tensor, torch.Tensor, tor
     return torch.cat([*clusters, ground]), box_t, labels
 
 
+@pytest.mark.slow
 def test_model_overfits_a_handful_of_frames_and_decodes_their_boxes() -> None:
     torch.manual_seed(0)
     g = torch.Generator().manual_seed(1)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 from tiny_parts import SMALL
 
@@ -103,6 +104,7 @@ def best_near(det: dict[str, torch.Tensor], car: torch.Tensor) -> int | None:
     return None if len(near) == 0 else int(near[det["scores"][near].argmax()])
 
 
+@pytest.mark.slow
 def test_an_occluded_actor_persists_in_beyondsight_and_vanishes_in_the_baseline() -> None:
     cars, frames = streams(4, torch.Generator().manual_seed(2))
     ours = run(train(frames), frames)

@@ -59,6 +59,7 @@ def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return root
 
 
+@pytest.mark.slow
 def test_torchrun_two_cpu_ranks_end_with_equal_weights(data: Path, tmp_path: Path) -> None:
     work = tmp_path / "w"
     overrides = [f"--model-override={k}={json.dumps(v)}" for k, v in TINY.items()]

@@ -12,7 +12,7 @@ import numpy as np
 import numpy.typing as npt
 import shapely
 
-NDArrayFloat = npt.NDArray[np.float64]
+from .types import NDArrayFloat
 
 #: box corner signs in the devkit's `Box.corners()` order: front 4 (x=+l/2) then rear 4.
 _CORNER_SIGNS = np.array(

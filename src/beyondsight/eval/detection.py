@@ -69,6 +69,7 @@ import numpy.typing as npt
 
 from beyondsight.core.classes import DETECTION_NAMES
 from beyondsight.core.constants import DEFAULT_IGNORE_RULE, DIST_TH_TP, DIST_THRESHOLDS, IGNORE_RULES
+from beyondsight.core.types import NDArrayBool, NDArrayFloat
 from beyondsight.eval.inputs import (
     EvalInputError,
     GroundTruth,
@@ -79,9 +80,6 @@ from beyondsight.eval.inputs import (
 )
 from beyondsight.eval.matching import candidate_pairs, greedy_match, norm2d
 from beyondsight.eval.tolerance_rule import box_tolerance
-
-NDArrayFloat = npt.NDArray[np.float64]
-NDArrayBool = npt.NDArray[np.bool_]
 
 SUBSETS: Final[tuple[str, ...]] = ("nuscenes", "obs", "unobs", "all")
 

@@ -41,12 +41,10 @@ import numpy.typing as npt
 from beyondsight.core.classes import CATEGORY_TO_DETECTION
 from beyondsight.core.ego import driving_command
 from beyondsight.core.geometry import quaternion_to_yaw
+from beyondsight.core.types import NDArrayFloat, NDArrayInt
 from beyondsight.eval.inputs import TRAJ_STEPS
 from beyondsight.nuscenes.reader import annotation_velocities, load_nuscenes, load_splits, scene_samples
-from beyondsight.nuscenes.schema import VersionError
-
-NDArrayFloat = npt.NDArray[np.float64]
-NDArrayInt = npt.NDArray[np.int64]
+from beyondsight.nuscenes.schema import PERMANENCE_SUFFIX, VersionError
 
 PERMANENCE_FIELDS: Final[tuple[str, ...]] = (
     "provenance",
@@ -59,7 +57,6 @@ PERMANENCE_FIELDS: Final[tuple[str, ...]] = (
 EGO_FUTURE_STEPS: Final[int] = 6
 BIKE_RACK_CATEGORY: Final[str] = "static_object.bicycle_rack"
 #: the folder-name suffix of a permanence version (DESIGN §3.2).
-PERMANENCE_SUFFIX: Final[str] = "-permanence"
 
 
 def _null_xy(xy: NDArrayFloat, mask: npt.NDArray[np.bool_]) -> list[list[float | None]]:

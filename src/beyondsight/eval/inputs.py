@@ -44,10 +44,8 @@ from beyondsight.core.classes import ATTRIBUTE_NAMES, CLASS_RANGE, DETECTION_NAM
 from beyondsight.core.constants import MAX_BOXES_PER_SAMPLE
 from beyondsight.core.errors import BeyondSightError
 from beyondsight.core.io import read_json
-
-NDArrayFloat = npt.NDArray[np.float64]
-NDArrayInt = npt.NDArray[np.int64]
-NDArrayBool = npt.NDArray[np.bool_]
+from beyondsight.core.types import NDArrayBool, NDArrayFloat, NDArrayInt
+from beyondsight.nuscenes.schema import PROVENANCES
 
 #: number of future steps of a predicted trajectory (6 s at 2 Hz), DESIGN §3.4.
 TRAJ_STEPS = 12
@@ -358,7 +356,6 @@ def _name(obj: Any, default: str, name: str | None) -> str:
 
 
 #: the values gt.json may hold in ``provenance`` (DESIGN §3.2) and ``command`` (0 right, 1 left, 2 straight).
-PROVENANCES = frozenset({"observable", "zero-point", "interpolated", "extrapolated"})
 COMMANDS = frozenset({0, 1, 2})
 
 

@@ -30,8 +30,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-NDArrayFloat = npt.NDArray[np.float64]
-NDArrayInt = npt.NDArray[np.int64]
+from beyondsight.core.types import NDArrayFloat, NDArrayInt
 
 
 def norm2d(d: NDArrayFloat) -> NDArrayFloat:

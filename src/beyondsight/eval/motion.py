@@ -46,9 +46,9 @@ from collections.abc import Mapping, Sequence
 from typing import Any, Final
 
 import numpy as np
-import numpy.typing as npt
 
 from beyondsight.core.classes import CLASS_RANGE, DETECTION_NAMES
+from beyondsight.core.types import NDArrayBool, NDArrayFloat, NDArrayInt
 from beyondsight.eval.detection import (
     DEFAULT_IGNORE_RULE,
     MIN_RECALL,
@@ -60,10 +60,6 @@ from beyondsight.eval.detection import (
 )
 from beyondsight.eval.inputs import TRAJ_STEPS, BoxArrays, EvalInputError, GroundTruth, PredBoxes
 from beyondsight.eval.matching import candidate_pairs, greedy_match
-
-NDArrayFloat = npt.NDArray[np.float64]
-NDArrayInt = npt.NDArray[np.int64]
-NDArrayBool = npt.NDArray[np.bool_]
 
 MOTION_SUBSETS: Final[tuple[str, ...]] = ("obs", "unobs", "all")
 #: motion class -> detection classes (UniAD's mapping).

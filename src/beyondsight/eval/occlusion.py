@@ -41,13 +41,11 @@ from typing import Any, Final
 import numpy as np
 import numpy.typing as npt
 
+from beyondsight.core.types import NDArrayFloat, NDArrayInt
 from beyondsight.eval.detection import DEFAULT_IGNORE_RULE, SubsetSpec, evaluate_subsets
 from beyondsight.eval.inputs import EvalInputError, GroundTruth, PredBoxes
 from beyondsight.eval.motion import SCORE_THRESHOLD
 from beyondsight.eval.tolerance_rule import box_tolerance
-
-NDArrayFloat = npt.NDArray[np.float64]
-NDArrayInt = npt.NDArray[np.int64]
 
 #: bucket name -> (low, high] in seconds since last observation.
 BUCKETS: Final[dict[str, tuple[float, float]]] = {"0-2": (0.0, 2.0), "2-4": (2.0, 4.0), "4-6": (4.0, 6.0)}

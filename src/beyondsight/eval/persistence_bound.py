@@ -29,8 +29,8 @@ from typing import Any, Literal
 
 import numpy as np
 
-from ..core.constants import DEFAULT_IGNORE_RULE
-from .inputs import (
+from beyondsight.core.constants import DEFAULT_IGNORE_RULE
+from beyondsight.eval.inputs import (
     EvalInputError,
     GroundTruth,
     PredBoxes,
@@ -39,7 +39,7 @@ from .inputs import (
     load_gt,
     load_results,
 )
-from .matching import candidate_pairs
+from beyondsight.eval.matching import candidate_pairs
 
 Score = Literal["last_sight", "one"]
 
@@ -152,7 +152,7 @@ def persistence_bounds(
     per-class APs of the score-1 bound and the `retention` curve: ``{"hidden", "seen", "mAP_unobs",
     "bound_last_sight", "bound_one", "bound_one_class_aps", "retention", "ignore_rule"}``.
     The GT is read and checked once for all three evaluations."""
-    from .detection import check_ignore_rule, evaluate_detection
+    from beyondsight.eval.detection import check_ignore_rule, evaluate_detection
 
     check_ignore_rule(ignore_rule)
 

@@ -43,19 +43,15 @@ from collections.abc import Mapping
 from typing import Any, Final
 
 import numpy as np
-import numpy.typing as npt
 import shapely
 
 from beyondsight.core.classes import DETECTION_NAMES, TOLERANCE_GROUP
 from beyondsight.core.constants import EGO_HEIGHT, EGO_LENGTH, EGO_WIDTH, KEYFRAME_INTERVAL_S
 from beyondsight.core.geometry import box_corners_bev, quaternion_to_yaw
+from beyondsight.core.types import NDArrayBool, NDArrayFloat, NDArrayInt
 from beyondsight.eval.inputs import EvalInputError, GroundTruth, load_gt
 from beyondsight.eval.motion import gt_futures
 from beyondsight.eval.tracking import Timeline, scene_timeline
-
-NDArrayFloat = npt.NDArray[np.float64]
-NDArrayInt = npt.NDArray[np.int64]
-NDArrayBool = npt.NDArray[np.bool_]
 
 #: planning horizon: 6 steps of 0.5 s.
 PLAN_STEPS: Final[int] = 6

@@ -33,9 +33,8 @@ from beyondsight.core.classes import DETECTION_NAMES, TOLERANCE_GROUP, TOLERANCE
 from beyondsight.core.constants import PAPER_TOLERANCE
 from beyondsight.core.errors import BeyondSightError
 from beyondsight.core.io import read_json
+from beyondsight.core.types import NDArrayFloat
 from beyondsight.eval.inputs import EvalInputError
-
-NDArrayFloat = npt.NDArray[np.float64]
 
 Coefficients = dict[str, tuple[float, float, float]]
 

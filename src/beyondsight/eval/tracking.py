@@ -45,9 +45,8 @@ import numpy as np
 import numpy.typing as npt
 
 from beyondsight.core.classes import DETECTION_NAMES, TRACKING_NAMES
+from beyondsight.core.types import NDArrayInt
 from beyondsight.eval.inputs import EvalInputError, GroundTruth, PredBoxes, devkit_filter
-
-NDArrayInt = npt.NDArray[np.int64]
 
 TRACKING_SUBSETS: Final[tuple[str, ...]] = ("nuscenes", "all")
 #: overall metrics kept in metrics.json (the devkit's `TrackingMetrics.serialize` keys).

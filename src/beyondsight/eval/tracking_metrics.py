@@ -27,7 +27,7 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
-NDArrayInt = npt.NDArray[np.int64]
+from beyondsight.core.types import NDArrayInt
 
 
 def _tracks(df: Any) -> tuple[int, NDArrayInt, NDArrayInt, npt.NDArray[np.bool_], NDArrayInt]:

@@ -21,7 +21,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from ..core.errors import BeyondSightError
+from beyondsight.core.errors import BeyondSightError
 
 #: the prefixes under which checkpoints keep a camera backbone (SparseDrive / mmdet, ours, DDP).
 BACKBONE_PREFIXES: tuple[str, ...] = ("img_backbone.", "encoder.backbone.", "backbone.")

@@ -25,10 +25,9 @@ import numpy as np
 from nuscenes.nuscenes import NuScenes
 from nuscenes.utils.splits import create_splits_scenes
 
-from beyondsight.core.classes import category_to_detection_name
-from beyondsight.core.geometry import quaternion_to_yaw
-from beyondsight.core.tracks import Track
-
+from ..core.classes import category_to_detection_name
+from ..core.geometry import quaternion_to_yaw
+from ..core.tracks import Track
 from .schema import DEVKIT_ADDED_FIELDS, REQUIRED_FIELDS, TABLE_NAMES, VersionError
 
 #: the devkit's `box_velocity` default.
@@ -116,9 +115,8 @@ def load_nuscenes(
 def _explain_unindexable(folder: Path) -> None:
     """When the devkit cannot index a version, the table check on its raw records names the file,
     record and field at fault (raises `VersionError`); returns if it finds nothing."""
-    from beyondsight.core.errors import BeyondSightError
-    from beyondsight.core.io import read_json
-
+    from ..core.errors import BeyondSightError
+    from ..core.io import read_json
     from .writer import validate_tables
 
     try:

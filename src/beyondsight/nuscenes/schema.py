@@ -16,8 +16,8 @@ from __future__ import annotations
 import hashlib
 from typing import Final
 
-from beyondsight.core.classes import ATTRIBUTE_NAMES, NUSCENES_CATEGORIES
-from beyondsight.core.errors import BeyondSightError
+from ..core.classes import ATTRIBUTE_NAMES, NUSCENES_CATEGORIES
+from ..core.errors import BeyondSightError
 
 #: the 13 tables `NuScenes.__init__` loads, in its loading order.
 TABLE_NAMES: Final[tuple[str, ...]] = (
@@ -213,6 +213,12 @@ VISIBILITY_LEVELS: Final[tuple[tuple[str, str, float], ...]] = (
     ("3", "v60-80", 0.6),
     ("4", "v80-100", 0.8),
 )
+
+
+#: where each box of a permanence version comes from (DESIGN §3.2), in the order of the statistics table.
+PROVENANCES: Final[tuple[str, ...]] = ("observable", "zero-point", "interpolated", "extrapolated")
+#: the version name suffix of a permanence version (``v1.0-trainval`` -> ``v1.0-trainval-permanence``).
+PERMANENCE_SUFFIX: Final[str] = "-permanence"
 
 
 class VersionError(BeyondSightError):

@@ -44,7 +44,7 @@ from ..core.errors import BeyondSightError
 from ..core.geometry import NDArrayFloat, wrap_angle, yaw_to_quaternion
 from ..core.tracks import Track
 from ..nuscenes.reader import load_nuscenes, load_splits, load_tracks, tables_of
-from ..nuscenes.schema import make_token
+from ..nuscenes.schema import PERMANENCE_SUFFIX, PROVENANCES, make_token
 from ..nuscenes.sim_truth import read_sim_truth
 from ..nuscenes.writer import finalize_instances, validate_tables, write_version
 from . import forecast as F
@@ -53,10 +53,9 @@ from .gaps import MAX_TERMINAL_S, KinematicState, backward_states, find_gaps, fo
 from .map_context import MapContext, map_context
 from .plausibility import DrivableFn, drivable_area, plausible_prefix
 
-PROVENANCES = ("observable", "zero-point", "interpolated", "extrapolated")
 #: an actor last seen with one of these and no velocity estimate is not extrapolated
 MOVING_ATTRIBUTES = frozenset({"vehicle.moving", "pedestrian.moving", "cycle.with_rider"})
-SUFFIX = "-permanence"
+SUFFIX = PERMANENCE_SUFFIX
 
 
 class ExtensionError(BeyondSightError):

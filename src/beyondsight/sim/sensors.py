@@ -78,9 +78,8 @@ from functools import lru_cache
 import numpy as np
 import numpy.typing as npt
 
-from beyondsight.core.geometry import NDArrayFloat, transform_points
-
-NDArrayInt = npt.NDArray[np.int64]
+from ..core.geometry import NDArrayFloat, transform_points
+from ..core.types import NDArrayInt
 
 #: depth (m) past the entry point, along the ray, at which an actor return is placed.
 ACTOR_POINT_INSET: float = 0.02

@@ -19,6 +19,7 @@ from ..core.errors import BeyondSightError
 from ..core.geometry import box_corners_bev, global_to_ego, quaternion_to_yaw, se3_matrix, transform_points
 from ..core.io import save_figure_atomic
 from ..nuscenes.reader import load_nuscenes
+from ..nuscenes.schema import PERMANENCE_SUFFIX
 
 PROVENANCE_COLORS = {
     "observable": "#2ca02c",
@@ -107,7 +108,8 @@ def plot_scene(
         tokens.append(tok)
         tok = nusc.get("sample", tok)["next"]
     idx = parse_frames(frames, len(tokens))
-    truth_path = dataroot / version / "sim_truth.json"
+    # the truth lies beside the simulated version; a permanence version made from it is shown with it
+    truth_path = dataroot / version.removesuffix(PERMANENCE_SUFFIX) / "sim_truth.json"
     truth: dict[str, list[dict]] = {}
     if truth_path.exists():
         from ..nuscenes.sim_truth import read_sim_truth
