@@ -1,4 +1,4 @@
-"""The ``beyondsight`` command: thin wrappers over the package's functions (DESIGN.md §5)."""
+"""The ``beyondsight`` command: thin wrappers over the package's functions (docs/design.md §5)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The ``export-gt`` and ``evaluate`` subcommands (DESIGN §5), registered by `add_eval_commands`.
+"""The ``export-gt`` and ``evaluate`` subcommands (docs/design.md §5), registered by `add_eval_commands`.
 
 Outputs are written atomically (a temporary file in the target folder, then `os.replace`), so an
 interrupted run never leaves a half-written gt.json or metrics.json. Bad input is a

@@ -1,4 +1,4 @@
-"""Detection metrics: subset `nuscenes` equals nuscenes-devkit; obs / unobs / all follow DESIGN §4.
+"""Detection metrics: subset `nuscenes` equals nuscenes-devkit; obs / unobs / all follow docs/design.md §4.
 
 The reference is the devkit itself: `DetectionEval.evaluate` (accumulate, calc_ap, calc_tp,
 DetectionMetrics) on `EvalBoxes` of `DetectionBox` built from the same gt.json / results.json dicts,
@@ -325,7 +325,7 @@ def test_range_and_bike_rack_filters_as_the_devkit() -> None:
 
 
 # --------------------------------------------------------------------------------------------------
-# obs / unobs / all: the rule of DESIGN §4 on hand-built cases
+# obs / unobs / all: the rule of docs/design.md §4 on hand-built cases
 
 
 def _unobs(x: float, y: float, t: float = 0.0, v: float = 0.0, a: float = 0.0, cls: str = "car") -> dict:
@@ -490,7 +490,7 @@ def test_metrics_shape_follows_design_3_5() -> None:
 
 
 # --------------------------------------------------------------------------------------------------
-# obs / unobs / all with tolerance on random splits, against a literal reading of DESIGN §4 built
+# obs / unobs / all with tolerance on random splits, against a literal reading of docs/design.md §4 built
 # from the devkit: a brute-force loop over the predictions in the devkit's order decides the G match
 # and the ignore rule ("any": the nearest free box of G, if within its threshold, else dropped near
 # any I box within d_th; "one-to-one": the nearest free box within its threshold, then the same one-

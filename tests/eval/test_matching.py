@@ -1,4 +1,4 @@
-"""The vectorized greedy matcher equals a literal per-prediction loop (DESIGN §4 rule)."""
+"""The vectorized greedy matcher equals a literal per-prediction loop (docs/design.md §4 rule)."""
 
 from __future__ import annotations
 

@@ -65,3 +65,22 @@ def test_files_that_do_not_fit_are_refused(tmp_path: Path) -> None:
         load_pretrained_backbone(_model(), tmp_path / "junk.pth")
     with pytest.raises(BeyondSightError, match="no camera backbone"):
         load_pretrained_backbone(build_model("sim-small"), tmp_path / "wrong.pth")
+
+
+def test_a_torchvision_that_does_not_import_falls_back_to_the_hand_written_resnet(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import builtins
+
+    from beyondsight.model.encoders import resnet50_backbone
+
+    real_import = builtins.__import__
+
+    def broken(name, *args, **kwargs):
+        if name.startswith("torchvision"):  # what its CUDA wheel does next to the CPU torch
+            raise RuntimeError("operator torchvision::nms does not exist")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", broken)
+    backbone = resnet50_backbone()
+    assert isinstance(backbone, ResNet50) and "layer4.2.conv3.weight" in backbone.state_dict()

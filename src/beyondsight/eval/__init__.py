@@ -1,4 +1,4 @@
-"""Observability-conditioned evaluation (DESIGN §4): pure NumPy/SciPy, vectorized, never torch.
+"""Observability-conditioned evaluation (docs/design.md §4): pure NumPy/SciPy, vectorized, never torch.
 
 Detection: `evaluate_detection` (mAP, TP errors, NDS for the subsets nuscenes / obs / unobs / all;
 subset `nuscenes` equals nuscenes-devkit). Inputs: `load_gt`, `load_results` validate gt.json and

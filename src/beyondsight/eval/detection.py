@@ -3,7 +3,7 @@
 The metric is nuscenes-devkit 1.2.0's (`nuscenes.eval.detection.algo.accumulate`, `calc_ap`,
 `calc_tp`, `DetectionMetrics`; Caesar et al., "nuScenes", CVPR 2020), with the target set G, the
 ignore set I and the per-box tolerance of the paper's observability-conditioned evaluation
-(DESIGN §4):
+(docs/design.md §4):
 
 | subset   | G                         | I            | tolerance                  |
 |----------|---------------------------|--------------|----------------------------|
@@ -124,7 +124,7 @@ def subset_specs(
     subsets: Sequence[str] = SUBSETS,
     ignore_rule: str = DEFAULT_IGNORE_RULE,
 ) -> dict[str, SubsetSpec]:
-    """The standard subsets of DESIGN §4 (see the module docstring); under ``"one-to-one"`` `all`
+    """The standard subsets of docs/design.md §4 (see the module docstring); under ``"one-to-one"`` `all`
     carries the tolerance, as it did in earlier releases."""
     check_ignore_rule(ignore_rule)
     b = gt.boxes
@@ -155,7 +155,7 @@ def evaluate_detection(
     subsets: Sequence[str] = SUBSETS,
     ignore_rule: str = DEFAULT_IGNORE_RULE,
 ) -> dict[str, dict[str, Any]]:
-    """Detection metrics per subset, in the metrics.json ``"detection"`` shape (DESIGN §3.5).
+    """Detection metrics per subset, in the metrics.json ``"detection"`` shape (docs/design.md §3.5).
 
     ``gt`` / ``results``: paths, loaded dicts, or the arrays of `inputs.load_gt` / `load_results`;
     ``tolerance``: see `tolerance_rule` (None: the paper's coefficients); ``ignore_rule``: "any"

@@ -1,4 +1,4 @@
-"""All metrics from gt.json + results.json -> metrics.json content (DESIGN §3.5, §6), and the tables.
+"""All metrics from gt.json + results.json -> metrics.json content (docs/design.md §3.5, §6), and the tables.
 
 `evaluate` runs, on the same loaded and validated inputs (`inputs.load_gt`, `load_results`):
 

@@ -1,4 +1,4 @@
-"""gt.json content from a (permanence) version and a split (DESIGN §3.2, §3.3).
+"""gt.json content from a (permanence) version and a split (docs/design.md §3.2, §3.3).
 
 `export_gt(dataroot, version, split)` reads the version with nuscenes-devkit (`nuscenes.reader`),
 takes the scenes of ``split`` (`reader.load_splits`: the version's ``splits.json``, else the devkit's
@@ -56,7 +56,7 @@ PERMANENCE_FIELDS: Final[tuple[str, ...]] = (
 #: ego future steps (3 s at 2 Hz; the command rule is `core.ego.driving_command`).
 EGO_FUTURE_STEPS: Final[int] = 6
 BIKE_RACK_CATEGORY: Final[str] = "static_object.bicycle_rack"
-#: the folder-name suffix of a permanence version (DESIGN §3.2).
+#: the folder-name suffix of a permanence version (docs/design.md §3.2).
 
 
 def _null_xy(xy: NDArrayFloat, mask: npt.NDArray[np.bool_]) -> list[list[float | None]]:
@@ -102,7 +102,7 @@ def _splits(dataroot: str | os.PathLike[str], version: str) -> dict[str, list[st
 
 
 def export_gt(dataroot: str | os.PathLike[str], version: str, split: str) -> dict[str, Any]:
-    """gt.json content (DESIGN §3.3) for the scenes of ``split`` of ``DATAROOT/VERSION``; see the
+    """gt.json content (docs/design.md §3.3) for the scenes of ``split`` of ``DATAROOT/VERSION``; see the
     module docstring. `VersionError` (one line) for an unknown split or scene, or a version that
     cannot be loaded."""
     splits = _splits(dataroot, version)

@@ -1,4 +1,4 @@
-"""Load and validate ``gt.json`` and ``results.json`` into struct-of-arrays (DESIGN §3.3, §3.4).
+"""Load and validate ``gt.json`` and ``results.json`` into struct-of-arrays (docs/design.md §3.3, §3.4).
 
 Every metric in `beyondsight.eval` works on the arrays built here, never on per-box dicts.
 
@@ -47,7 +47,7 @@ from beyondsight.core.io import read_json
 from beyondsight.core.types import NDArrayBool, NDArrayFloat, NDArrayInt
 from beyondsight.nuscenes.schema import PROVENANCES
 
-#: number of future steps of a predicted trajectory (6 s at 2 Hz), DESIGN §3.4.
+#: number of future steps of a predicted trajectory (6 s at 2 Hz), docs/design.md §3.4.
 TRAJ_STEPS = 12
 
 _CLASS_INDEX = {name: i for i, name in enumerate(DETECTION_NAMES)}
@@ -355,7 +355,7 @@ def _name(obj: Any, default: str, name: str | None) -> str:
     return os.fspath(obj) if isinstance(obj, (str, os.PathLike)) else default
 
 
-#: the values gt.json may hold in ``provenance`` (DESIGN §3.2) and ``command`` (0 right, 1 left, 2 straight).
+#: the values gt.json may hold in ``provenance`` (docs/design.md §3.2) and ``command`` (0 right, 1 left, 2 straight).
 COMMANDS = frozenset({0, 1, 2})
 
 

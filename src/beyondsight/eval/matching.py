@@ -1,4 +1,4 @@
-"""Greedy confidence-ordered matching with per-box thresholds, vectorized (DESIGN §4).
+"""Greedy confidence-ordered matching with per-box thresholds, vectorized (docs/design.md §4).
 
 The rule (nuscenes-devkit `accumulate`, generalised as in the paper's observability-conditioned
 evaluation): predictions are taken in descending score order; each one looks at the nearest

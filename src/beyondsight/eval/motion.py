@@ -2,7 +2,7 @@
 
 The protocol is UniAD's (Hu et al., "Planning-oriented Autonomous Driving", CVPR 2023) as
 SparseDrive reports it (Sun et al., "SparseDrive", 2024), with the target set G, the ignore set I and
-the per-box tolerance of the paper's observability-conditioned evaluation (DESIGN §4).
+the per-box tolerance of the paper's observability-conditioned evaluation (docs/design.md §4).
 
 Classes. ``car`` = car, truck, bus, trailer, construction_vehicle, motorcycle, bicycle; ``pedestrian``
 = pedestrian (barrier and traffic cone take no part). Matching is within these two groups, so a
@@ -15,7 +15,7 @@ and the bike-rack rule does not apply (it only knows the names bicycle / motorcy
 also need ``detection_score >= 0.2`` and a ``trajs`` field (``(K, 12, 2)`` global positions at
 0.5 .. 6 s; predictions without one, or with K = 0 modes, take no part).
 
-Matching (`beyondsight.eval.matching`), the detection rule of DESIGN §4 at the 2 m threshold:
+Matching (`beyondsight.eval.matching`), the detection rule of docs/design.md §4 at the 2 m threshold:
 predictions in descending score order (ties: the later one in the file first, as the devkit) look at
 the nearest unmatched box of G of their sample and class group and take it when it lies within
 ``2 m + tol(box)`` (BEV centre distance, strict ``<``); of the rest, those within 2 m of any box of I
@@ -164,7 +164,7 @@ def match_within(
     ignore_rule: str = DEFAULT_IGNORE_RULE,
     ignore_radius: float = MATCH_DIST,
 ) -> tuple[NDArrayInt, NDArrayBool]:
-    """Greedy matching to the target set, then to the ignore set (DESIGN §4, ``ignore_rule`` as in
+    """Greedy matching to the target set, then to the ignore set (docs/design.md §4, ``ignore_rule`` as in
     `detection`).
 
     rank (P,) processing order, groups (P,) / (G,) the independent problems, radius (G,) each box's
@@ -261,7 +261,7 @@ def evaluate_motion(
 ) -> dict[str, dict[str, dict[str, float | int]]]:
     """Motion metrics ``{subset: {motion class: {"minADE", "minFDE", "MR", "EPA", "num_gt",
     "num_tp", "num_fp", "num_hits"}}}`` (see the module docstring). ``specs`` overrides the subsets
-    of DESIGN §4 (`detection.subset_specs`)."""
+    of docs/design.md §4 (`detection.subset_specs`)."""
     check_ignore_rule(ignore_rule)
     if specs is None:
         unknown = [s for s in subsets if s not in MOTION_SUBSETS]

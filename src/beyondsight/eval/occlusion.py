@@ -7,7 +7,7 @@ its time since last observation ``unobs_duration`` t is in (0, 2] s, ``2-4`` whe
 zero-point boxes before an actor's first observation) and those hidden for more than 6 s are in no
 bucket, and neither are observable boxes.
 
-For bucket b the evaluation is the detection evaluation (`detection.evaluate_subsets`, DESIGN §4,
+For bucket b the evaluation is the detection evaluation (`detection.evaluate_subsets`, docs/design.md §4,
 under the same ``ignore_rule``) with target set G_b = the unobservable boxes of bucket b, each with
 its adaptive tolerance, and ignore set I_b = every other GT box (observable, in another bucket or in
 none):

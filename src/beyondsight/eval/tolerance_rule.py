@@ -1,4 +1,4 @@
-"""The adaptive matching tolerance of the observability-conditioned evaluation (DESIGN §4).
+"""The adaptive matching tolerance of the observability-conditioned evaluation (docs/design.md §4).
 
 Paper, supplementary "Adaptive Matching Threshold": a box of class l that has been unobservable for
 ``t`` seconds is matched within ``d_nuScenes + d_l(v, a, t)`` with

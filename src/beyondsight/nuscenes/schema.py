@@ -215,7 +215,7 @@ VISIBILITY_LEVELS: Final[tuple[tuple[str, str, float], ...]] = (
 )
 
 
-#: where each box of a permanence version comes from (DESIGN §3.2), in the order of the statistics table.
+#: where each box of a permanence version comes from (docs/design.md §3.2), in the order of the statistics table.
 PROVENANCES: Final[tuple[str, ...]] = ("observable", "zero-point", "interpolated", "extrapolated")
 #: the version name suffix of a permanence version (``v1.0-trainval`` -> ``v1.0-trainval-permanence``).
 PERMANENCE_SUFFIX: Final[str] = "-permanence"

@@ -1,4 +1,4 @@
-"""``sim_truth.json`` (DESIGN §3.1): the simulator's true states of every actor, read and checked.
+"""``sim_truth.json`` (docs/design.md §3.1): the simulator's true states of every actor, read and checked.
 
 It sits in a version folder beside the tables, so `permanence.validate`, the extension's truth
 report and `viz.scene` all read it through `check_truth_records`: a truncated or malformed file is

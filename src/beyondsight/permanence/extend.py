@@ -4,7 +4,7 @@ The paper (Sec. 5 and supplementary "nuScenes-Permanence Annotation Generation")
 boxes, interpolates interior gaps with a CTRA fit in SE(2), extrapolates terminal gaps with a
 forecasting prior (kinematics for stationary actors and low-confidence forecasts), filters for
 physical plausibility, and labels every box with its provenance. `extend` writes that as a new
-version ``VERSION-permanence`` beside the input (DESIGN.md §3.2): every record of the input kept,
+version ``VERSION-permanence`` beside the input (docs/design.md §3.2): every record of the input kept,
 with the fields ``provenance``, ``observable``, ``unobs_duration``, ``last_obs_speed``,
 ``last_obs_accel`` added; new records (deterministic tokens, sizes, class and attributes of the
 nearest reliable annotated state, zero points) linked into each instance's prev/next chain;
@@ -493,7 +493,7 @@ def extend(
     progress: bool = False,
     log=None,
 ) -> Path:
-    """Write ``VERSION-permanence`` under ``dataroot``; returns its folder (DESIGN.md §6)."""
+    """Write ``VERSION-permanence`` under ``dataroot``; returns its folder (docs/design.md §6)."""
     from ..core.progress import progress_bar
     from ..core.workers import worker_pool
 

@@ -271,7 +271,7 @@ def tolerance_pairs(dataroot: str | os.PathLike[str], version: str, progress: bo
 
 
 def fit_tolerance(dataroot: str | os.PathLike[str], version: str) -> dict:
-    """Fit the adaptive tolerance on the version's masked pairs (DESIGN.md §6); tolerance.json content."""
+    """Fit the adaptive tolerance on the version's masked pairs (docs/design.md §6); tolerance.json content."""
     pairs = tolerance_pairs(dataroot, version)
     result = fit_tolerance_pairs(pairs)
     result["version"] = version
@@ -432,7 +432,7 @@ def quality_table(
 
 
 def validate(dataroot: str | os.PathLike[str], version: str) -> dict:
-    """The label-quality study (DESIGN.md §6): holdout table, truth table (simulator), prior vs CV."""
+    """The label-quality study (docs/design.md §6): holdout table, truth table (simulator), prior vs CV."""
     rows, _works, prior = holdout(dataroot, version)
     labels = generated_labels(dataroot, version)
     if not len(rows.get("error", [])):

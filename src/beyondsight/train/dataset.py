@@ -1,6 +1,6 @@
 """Training and prediction data: one keyframe of a version as the model's `Batch` inputs and targets.
 
-Per keyframe (DESIGN.md §2 train/): the LiDAR points in the ego frame (cropped to the model's
+Per keyframe (docs/design.md §2 train/): the LiDAR points in the ego frame (cropped to the model's
 range), the GT boxes in the ego frame with observable flag and provenance, each box's 12 future
 positions (the same instance at the next 12 keyframes, in the *current* ego frame), the ego's
 6-step future, ego status (velocity, acceleration, yaw rate from the ego poses), the driving

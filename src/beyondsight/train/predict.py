@@ -1,4 +1,4 @@
-"""Streaming inference: a trained model over a split -> ``results.json`` (DESIGN.md §3.4).
+"""Streaming inference: a trained model over a split -> ``results.json`` (docs/design.md §3.4).
 
 Each scene is walked in time order with the model's temporal state carried along (several scenes
 at once, one per stream). Boxes, velocities and forecast trajectories are converted from the ego
