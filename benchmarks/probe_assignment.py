@@ -11,7 +11,7 @@ temporal state's GT track ids included, no gradient) and reports, for the Poster
 3. the prior-kept slots above 0.3 prior confidence by what they are: matched to a target, the copy
    of an observable actor another query was matched to (centre within 2 m), or nothing within 2 m.
 
-This is the measurement behind docs/model.md's departures 2-4:
+This is the measurement behind docs/experiments.md's departures 2-4:
 
     .venv/bin/python benchmarks/probe_assignment.py --checkpoint work/ckpt6/e4/model.pt \
         --dataroot work/data --scenes 4

@@ -5,7 +5,7 @@ the decoded car prediction within 2 m with the highest score gives the actor's o
 id differs from the actor's id in the previous frame, the switch is sorted by where the old id is
 now: on a propagated slot (near or far, with its label and confidence) or no longer cached.
 
-This is the measurement behind docs/model.md "Departure 6: track id handover":
+This is the measurement behind docs/experiments.md "Departure 6: track id handover":
 
     .venv/bin/python benchmarks/probe_id_switches.py --checkpoint checkpoints/beyondsight/model.pt \
         --dataroot work/data --scenes 4 --handover off

@@ -9,7 +9,7 @@ val: how often the chosen mode is the best one, and the L2 of the chosen mode, f
 classifier and the offline fit. Beside them, the mode of the train frame nearest in ego speed.
 
 A fit far better than the trained classifier says the queries hold what the choice needs and the
-training gave the classifier too little: docs/model.md "Session 6".
+training gave the classifier too little: docs/experiments.md "Generation 6".
 
     .venv/bin/python benchmarks/probe_plan_modes.py --checkpoint checkpoints/baseline-permanence/model.pt \\
         --train-scenes 12 --scenes 10

@@ -10,7 +10,7 @@ complete 3 s ego future:
    command's 6 modes (an oracle choice: what the mode regression alone allows), and a constant-velocity
    plan from the last frame's ego displacement.
 
-This is the measurement behind docs/model.md "Why L2 is 5 m":
+This is the measurement behind docs/experiments.md "Why L2 is 5 m":
 
     .venv/bin/python benchmarks/probe_planning.py --checkpoint checkpoints/beyondsight/model.pt \
         --dataroot work/data --scenes 4

@@ -94,7 +94,7 @@ class LossConfig:
     plan_cls_weight: float = 0.5
     #: the plan-mode classifier's loss: "focal" (SparseDrive: sigmoid focal on the winner mode) or
     #: "ce" (softmax cross-entropy over the command's modes). With batch 2 and 900 stage-2 steps the
-    #: focal loss leaves the mode scores near uniform (docs/model.md "Why L2 is 5 m").
+    #: focal loss leaves the mode scores near uniform (docs/experiments.md "Why L2 is 5 m").
     plan_cls_loss: Literal["focal", "ce"] = "focal"
     plan_reg_weight: float = 1.0
     ego_status_weight: float = 1.0
@@ -231,7 +231,7 @@ def _sim_small() -> dict[str, Any]:
     # circle NMS: a few CPU epochs leave duplicate queries on an actor (model/nms.py)
     # and the fresh query that takes an actor over continues its track id (instance_bank.py);
     # a motion-compensated sweep holds no ego speed, so the planner gets the odometry, and a short
-    # stage 2 learns the plan mode from a softmax loss (docs/model.md "Why L2 is 5 m")
+    # stage 2 learns the plan mode from a softmax loss (docs/experiments.md "Why L2 is 5 m")
     return {
         "name": "sim-small",
         "decode_nms_radius": PHYSICAL_RADII,

@@ -10,7 +10,7 @@ kept, when another observation query on it (centre within the prior box's circum
 tracking threshold: confident enough to be a detection of its own). Why: slot-only selection kept
 the prior copy of every actor a fresh query had re-detected (3,051 of the 4,481 prior-kept slots
 above 0.3 over four training scenes were such duplicates, 733 were actors); the refine head then
-learned to lower every prior-kept slot and hidden actors faded (docs/model.md). The class logits of the kept proposal are the base of the posterior's
+learned to lower every prior-kept slot and hidden actors faded (docs/experiments.md). The class logits of the kept proposal are the base of the posterior's
 (the refine head's class layer starts at zero, `prior.residual_logits`), so the posterior starts as
 the more confident proposal and refines it. A final refinement stage follows: self-attention over all N queries,
 norm, a two-layer MLP, norm, and a refine head (boxes, classes, centerness/yawness) — plus the

@@ -187,7 +187,7 @@ def hand_over_track_ids(
     slot gets -1 (it gets a new id if it is ever confident again). Pairs are mutual nearest
     neighbours, so every id stays unique. Why: an undertrained decoder often lets a fresh query
     take over an observed actor from the slot that carried it, and every such frame was an ID switch
-    (docs/model.md "Departure 6: track id handover"). Inference only: training never sees these ids.
+    (docs/experiments.md "Departure 6: track id handover"). Inference only: training never sees these ids.
     ``xy (B, N, 2)`` centres, ``confidence (B, N)``, ``label (B, N)``, ``radius (C,)`` metres."""
     fresh_xy, prop_xy = xy[:, k:], xy[:, :k]
     lost = (confidence[:, :k] < threshold) & (track_ids[:, :k] >= 0)  # (B, K)

@@ -149,9 +149,9 @@ def match(
     supervised to keep it (the paper's supervision at unobservable timestamps). Observable targets
     always go through Hungarian, as in SparseDrive. Why not Hungarian alone: a hidden actor's
     propagated slot then competes with any query that happens to lie closer, and the temporal path
-    learns to let actors go (measured with `benchmarks/probe_persistence.py`, docs/model.md). Why not
+    learns to let actors go (measured with `benchmarks/probe_persistence.py`, docs/experiments.md). Why not
     for observable targets too (MOTR's tracklet-aware assignment): with 3.75 epochs on 2 CPU cores it
-    made fresh and propagated queries conflict and cut mAP from 0.11 to 0.04 (docs/model.md).
+    made fresh and propagated queries conflict and cut mAP from 0.11 to 0.04 (docs/experiments.md).
     """
     out = []
     dim_w = det.anchor.new_tensor(cfg.match_dim_weights)
@@ -198,7 +198,7 @@ def assigned_track_ids(
     `TRACK_RECORD_GATE_M` of the GT, or when the query is a propagated slot that already carried
     that track (``prev_gt_ids (B, K)``): a hidden actor's assignment then survives the drift of a
     long occlusion (`match` still drops it beyond `TRACK_KEEP_GATE_M`). Without the second rule,
-    more than half of the hidden training targets lost their carrier (docs/model.md)."""
+    more than half of the hidden training targets lost their carrier (docs/experiments.md)."""
     if any(t.track_ids is None for t in targets):
         return None
     ids = torch.full(det.cls.shape[:2], -1, dtype=torch.long, device=det.cls.device)

@@ -3,7 +3,7 @@
 SparseDrive decodes without NMS: one-to-one matching teaches every actor a single query. A sparse
 detector trained for a few epochs has not learned that yet. On the committed sim-small checkpoints,
 32 % of the car false positives that score above 0.3 lie within 2 m of a car another prediction
-already matched (`docs/model.md`). Those duplicates are false positives in every subset. The rule
+already matched (`docs/experiments.md`). Those duplicates are false positives in every subset. The rule
 is physical, not tuned: two vehicle centres are never within 2 m (the devkit's TP threshold), and
 two people, bicycles or cones never within 0.5 m. Written here because torchvision's box NMS is
 IoU-based, and torchvision does not install beside this project's CPU torch.

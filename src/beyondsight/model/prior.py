@@ -14,7 +14,7 @@ anchors) and, for each, the motion head's top-mode query and forecast. Steps:
    logits (`residual_logits`): the head's class layer starts at zero, so an untrained prior keeps
    every actor at the confidence it had and training teaches it when to let go (an actor that left,
    a duplicate). A head that predicted existence from scratch would first have to learn persistence
-   itself, which short trainings never reach (measured: docs/model.md).
+   itself, which short trainings never reach (measured: docs/experiments.md).
 
 No image or BEV features enter: the decoder's inputs are the state, the ego motion and dt only, so
 an actor's hypothesis persists whether or not it is observed (the permanence constraint, Eq. 2).
