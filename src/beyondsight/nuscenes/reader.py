@@ -81,7 +81,7 @@ def load_nuscenes(
 
     Raises `VersionError` (one line) for a missing version folder (listing the versions found), a
     missing table file, malformed JSON, or records the devkit cannot index (e.g. a missing map file);
-    with ``check`` (every command that reads tables) also for every problem `writer.validate_tables`
+    with ``check`` (every command that reads tables) also for every problem `validator.validate_tables`
     finds (NaN coordinates, non-unit quaternions, broken prev/next chains, ...).
     """
     root = Path(dataroot)
@@ -103,7 +103,7 @@ def load_nuscenes(
         detail = f"{type(e).__name__}: {e}".replace("\n", " ")
         raise VersionError(f"cannot index nuScenes version {version!r} under {root}: {detail}") from None
     if check:
-        from .writer import validate_tables
+        from .validator import validate_tables
 
         try:
             validate_tables(tables_of(nusc))
@@ -117,7 +117,7 @@ def _explain_unindexable(folder: Path) -> None:
     record and field at fault (raises `VersionError`); returns if it finds nothing."""
     from ..core.errors import BeyondSightError
     from ..core.io import read_json
-    from .writer import validate_tables
+    from .validator import validate_tables
 
     try:
         tables = {t: read_json(folder / f"{t}.json") for t in TABLE_NAMES}
