@@ -8,9 +8,9 @@ distribution of generated unobservable labels".
 
 Here, on the scenes of the validation split (the forecasting prior never saw them):
 * interior experiments: a run of 1-11 consecutive observable keyframes between two observable
-  ones is removed and interpolated with `extend.interpolate_gaps` (gap up to 6 s);
+  ones is removed and interpolated with `fill.interpolate_gaps` (gap up to 6 s);
 * terminal experiments: from an observable anchor with a velocity estimate, the next 12 keyframes
-  are extrapolated with `extend.extrapolate_gaps` and compared wherever the instance was observed;
+  are extrapolated with `fill.extrapolate_gaps` and compared wherever the instance was observed;
 * metrics per masked state: centre L2 (mean, P90), BEV IoU with the annotated size (mean, P10),
   hit rates (< 2 m, < 1 m);
 * strata: provenance; group (vehicle incl. cyclists, pedestrian, movable = cones and barriers);
@@ -39,18 +39,11 @@ from ..core.geometry import NDArrayFloat, bev_iou, quaternion_to_yaw
 from ..nuscenes.reader import load_nuscenes, load_splits, load_tracks
 from ..nuscenes.sim_truth import read_sim_truth
 from . import forecast as F
-from .extend import (
-    SUFFIX,
-    SceneWork,
-    extrapolate_gaps,
-    heading_from_motion,
-    interpolate_gaps,
-    prior_for,
-    scene_drivable,
-    scene_works,
-    stack_states,
-)
+from .extend import SUFFIX
+from .fill import extrapolate_gaps, heading_from_motion, interpolate_gaps, stack_states
 from .gaps import STATIONARY_SPEED, backward_states, forward_states
+from .prior_training import prior_for
+from .scenes import SceneWork, scene_drivable, scene_works
 from .tolerance import Pairs, fit_tolerance_pairs
 
 TURNING_YAW_RATE = 0.1
