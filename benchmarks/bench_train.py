@@ -38,9 +38,9 @@ from beyondsight.model import build_model
 from beyondsight.train.dataset import SceneDataset
 from beyondsight.train.loop import (
     ABLATIONS,
-    _param_groups,
     collate,
     model_overrides,
+    param_groups,
     stream_schedule,
     with_assignment,
 )
@@ -107,7 +107,7 @@ def run(
     torch.manual_seed(0)
     model = build_model("sim-small", **(ABLATIONS[ablation] | model_overrides(DEMO_OVERRIDES)))
     model.train()
-    opt = torch.optim.AdamW(_param_groups(model, 4e-4, 0.5, 1e-3), lr=4e-4, weight_decay=1e-3)
+    opt = torch.optim.AdamW(param_groups(model, 4e-4, 0.5, 1e-3), lr=4e-4, weight_decay=1e-3)
     timers = Timers()
     hook_modules(model, timers)
     original_match = bs_module.match

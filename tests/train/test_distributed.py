@@ -16,7 +16,9 @@ import torch
 
 from beyondsight.permanence.extend import extend
 from beyondsight.sim.simulate import SimConfig, simulate
-from beyondsight.train.loop import _resume_step, load_payload, split_scenes, stream_schedule, weights_digest
+from beyondsight.train.checkpoints import load_payload, weights_digest
+from beyondsight.train.distributed import resume_step, split_scenes
+from beyondsight.train.streams import stream_schedule
 from train_overrides import TINY
 
 
@@ -46,9 +48,9 @@ def test_split_scenes_balances_frames_and_is_deterministic() -> None:
 def test_resume_with_another_number_of_ranks_keeps_the_epoch_fraction() -> None:
     logs: list[str] = []
     payload = {"step": 30, "steps_per_epoch": 100, "world_size": 2}
-    assert _resume_step(payload, 200, logs.append) == 60
+    assert resume_step(payload, 200, logs.append) == 60
     assert "100/epoch -> 60 of 200/epoch" in logs[0]
-    assert _resume_step(payload, 100, logs.append) == 30
+    assert resume_step(payload, 100, logs.append) == 30
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,6 @@ is wrapped in DistributedDataParallel.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import os
@@ -32,120 +31,44 @@ from torch import nn
 from ..core.ablations import ABLATIONS
 from ..core.errors import BeyondSightError
 from ..model.anchors import kmeans_anchors, kmeans_trajectories
-from ..model.batch import Batch
 from ..model.beyondsight import build_model
 from ..model.instance_bank import with_assignment
+from .checkpoints import (
+    export_checkpoint,
+    load_model,
+    load_payload,
+    model_config_dict,
+    model_overrides,
+    save_atomic,
+    weights_digest,
+)
 from .config import TrainConfig
-from .dataset import Frame, SceneDataset
+from .dataset import SceneDataset
+from .distributed import (
+    agree_max,
+    check_in_step,
+    init_distributed,
+    resolve_device,
+    resume_step,
+    split_scenes,
+)
+from .streams import collate, stream_schedule
 
-
-def model_overrides(overrides: dict) -> dict:
-    """Overrides as stored in JSON (nested ``bev`` / ``loss`` as dicts, lists for tuples) -> `ModelConfig`
-    fields; ``loss`` overrides only the fields it names."""
-    from ..model.config import BEVConfig, CameraConfig, LossConfig
-
-    def tuples(d: dict) -> dict:
-        return {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
-
-    out = tuples(dict(overrides))
-    for key, kind in (("bev", BEVConfig), ("loss", LossConfig), ("camera", CameraConfig)):
-        if isinstance(out.get(key), dict):
-            known = {f.name for f in dataclasses.fields(kind)}
-            unknown = sorted(set(out[key]) - known)
-            if unknown:
-                raise BeyondSightError(
-                    f"model override {key}: unknown field(s) {', '.join(unknown)} (known: {', '.join(sorted(known))})"
-                )
-            out[key] = kind(**tuples(out[key]))
-    return out
-
-
-def collate(frames: list[Frame], device: torch.device | str = "cpu") -> Batch:
-    """Frames of B streams -> a `Batch` (tensors on ``device``)."""
-
-    def t(x, dtype=torch.float32):
-        return torch.as_tensor(np.asarray(x), dtype=dtype)
-
-    return Batch(
-        prev_to_cur=t(np.stack([f.prev_to_cur for f in frames])),
-        dt=t([f.dt for f in frames]),
-        scene_start=t([f.scene_start for f in frames], torch.bool),
-        ego_status=t(np.stack([f.ego_status for f in frames])),
-        command=t([f.command for f in frames], torch.long),
-        points=[t(f.points) for f in frames],
-        gt_boxes=[t(f.boxes) for f in frames],
-        gt_labels=[t(f.labels, torch.long) for f in frames],
-        gt_observable=[t(f.observable, torch.bool) for f in frames],
-        gt_track_ids=[t(f.track_ids, torch.long) for f in frames],
-        gt_future=[t(f.future) for f in frames],
-        gt_future_mask=[t(f.future_mask, torch.bool) for f in frames],
-        ego_future=t(np.stack([f.ego_future for f in frames])),
-        ego_future_mask=t(np.stack([f.ego_future_mask for f in frames]), torch.bool),
-        images=None if frames[0].images is None else t(np.stack([f.images for f in frames])),
-        lidar2img=None if frames[0].lidar2img is None else t(np.stack([f.lidar2img for f in frames])),
-    ).to(device)
-
-
-def stream_schedule(
-    lengths: list[int], batch_size: int, seed: int, epoch: int, min_steps: int = 0
-) -> list[list[tuple[int, int]]]:
-    """One epoch of steps; each step lists the (scene, keyframe) of every one of B streams.
-
-    Scenes are shuffled per epoch (seeded) and dealt to the stream with the fewest frames so far,
-    each walked from its first keyframe to its last; a stream that ends early is topped up with
-    the start of a random scene of the epoch, so every step has B frames. ``min_steps`` pads the
-    epoch the same way to at least that many steps, so that every rank of a distributed run takes
-    the same number of steps (an all-reduce waits for all of them).
-    """
-    order = list(range(len(lengths)))
-    random.Random(seed * 1_000_003 + epoch).shuffle(order)
-    b = max(1, min(batch_size, len(order)))
-    streams: list[list[tuple[int, int]]] = [[] for _ in range(b)]
-    for sc in order:
-        shortest = min(range(b), key=lambda i: len(streams[i]))
-        streams[shortest] += [(sc, k) for k in range(lengths[sc])]
-    total = max(max(len(st) for st in streams) if streams else 0, min_steps if order else 0)
-    fill = random.Random(seed + 7919 * epoch)
-    for st in streams:
-        while len(st) < total:
-            sc = fill.choice(order)
-            st += [(sc, k) for k in range(min(lengths[sc], total - len(st)))]
-    return [[st[t] for st in streams] for t in range(total)]
-
-
-def resolve_device(name: str, local_rank: int = 0) -> torch.device:
-    """``--device`` as a torch device: ``auto`` is CUDA where there is one; under ``torchrun`` a CUDA
-    device is ``cuda:LOCAL_RANK``. A CUDA device without CUDA, or a name torch does not know, is a
-    one-line `BeyondSightError` before any work."""
-    if name == "auto":
-        name = "cuda" if torch.cuda.is_available() else "cpu"
-    try:
-        device = torch.device(name)
-    except (RuntimeError, ValueError):
-        raise BeyondSightError(f"--device {name!r}: not a device (use auto, cpu or cuda[:N])") from None
-    if device.type not in ("cpu", "cuda"):
-        raise BeyondSightError(f"--device {name!r}: only cpu and cuda are supported")
-    if device.type == "cuda":
-        if not torch.cuda.is_available():
-            why = "this torch is a CPU build" if torch.version.cuda is None else "no CUDA device is visible"
-            raise BeyondSightError(f"--device {name!r}: {why}; use --device cpu")
-        index = local_rank if device.index is None else device.index
-        if index >= torch.cuda.device_count():
-            raise BeyondSightError(f"--device {name!r}: only {torch.cuda.device_count()} CUDA device(s)")
-        device = torch.device("cuda", index)
-    return device
-
-
-def split_scenes(lengths: list[int], world: int) -> list[list[int]]:
-    """Whole scenes per rank, balanced by frame count (longest first to the lightest rank), each
-    rank's list in scene order; deterministic, so every rank computes the same split."""
-    ranks: list[list[int]] = [[] for _ in range(world)]
-    load = [0] * world
-    for i in sorted(range(len(lengths)), key=lambda i: (-lengths[i], i)):
-        r = min(range(world), key=lambda r: (load[r], r))
-        ranks[r].append(i)
-        load[r] += lengths[i]
-    return [sorted(r) for r in ranks]
+#: re-exported: the training API in one place
+__all__ = [
+    "ABLATIONS",
+    "TrainConfig",
+    "collate",
+    "export_checkpoint",
+    "load_model",
+    "load_payload",
+    "model_overrides",
+    "resolve_device",
+    "split_scenes",
+    "stream_schedule",
+    "train",
+    "weights_digest",
+]
 
 
 def _anchors(ds: SceneDataset, model: nn.Module, seed: int) -> None:
@@ -198,7 +121,7 @@ def _image_aug(ds: SceneDataset, seed: int, epoch: int, scene: int):
     return draw_image_aug(np.random.default_rng([seed, epoch, scene]))
 
 
-def _param_groups(model: nn.Module, lr: float, mult: float, wd: float) -> list[dict]:
+def param_groups(model: nn.Module, lr: float, mult: float, wd: float) -> list[dict]:
     enc, rest = [], []
     for name, p in model.named_parameters():
         (enc if name.startswith("encoder.") else rest).append(p)
@@ -210,33 +133,6 @@ def _lr_factor(step: int, total: int, warmup: int) -> float:
         return (step + 1) / warmup
     progress = (step - warmup) / max(1, total - warmup)
     return 0.5 * (1 + math.cos(math.pi * min(1.0, progress)))
-
-
-def _save(path: Path, payload: dict) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    torch.save(payload, tmp)
-    os.replace(tmp, path)
-
-
-def load_payload(path: str | os.PathLike[str], map_location: str | torch.device = "cpu") -> dict:
-    """A checkpoint file's contents, loaded as plain data (``weights_only=True``): tensors, dicts,
-    lists, numbers and strings only, so a file cannot run code when it is loaded. Anything else, or
-    a file that is no checkpoint, is a one-line `BeyondSightError` naming the file."""
-    path = Path(path)
-    if not path.is_file():
-        raise BeyondSightError(f"{path}: no checkpoint file")
-    try:
-        payload = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as e:
-        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise BeyondSightError(
-            f"{path}: not a checkpoint that loads as plain weights (refused: {first[:160]})"
-        ) from None
-    if not isinstance(payload, dict) or not isinstance(payload.get("model"), dict):
-        raise BeyondSightError(f"{path}: field 'model': missing; not a BeyondSight checkpoint")
-    if not isinstance(payload.get("config"), dict):
-        raise BeyondSightError(f"{path}: field 'config': missing; not a BeyondSight checkpoint")
-    return payload
 
 
 def _check_schedule(cfg: TrainConfig) -> None:
@@ -264,24 +160,6 @@ def _check_resume(payload: dict, cfg: TrainConfig, path: Path) -> None:
                 f"{path}: field 'config.{key}': {old.get(key)!r} does not match this run's "
                 f"{getattr(cfg, key)!r}; use another --work-dir or the same settings to resume"
             )
-
-
-def _resume_step(payload: dict, steps_per_epoch: int, say) -> int:
-    """The step to continue from, at the same fraction of the epoch when the checkpoint was written
-    with another number of ranks (its steps were per rank, so their length differs)."""
-    step = int(payload["step"])
-    old = payload.get("steps_per_epoch")
-    if old and old != steps_per_epoch and step:
-        new = round(step * steps_per_epoch / old)
-        say(f"resume: {payload.get('world_size', 1)} -> {_world()} ranks, step {step} of {old}/epoch "
-            f"-> {new} of {steps_per_epoch}/epoch")  # fmt: skip
-        return new
-    return step
-
-
-def _world() -> int:
-    d = torch.distributed
-    return d.get_world_size() if d.is_available() and d.is_initialized() else 1
 
 
 LOG_FIELDS = ("stage", "step", "lr", "loss", "grad_norm")
@@ -341,7 +219,7 @@ def train(
     local_rank = int(os.environ.get("LOCAL_RANK", 0))
     device = resolve_device(cfg.device, local_rank)
     work = Path(work_dir)
-    dist = _init_distributed(device)
+    dist = init_distributed(device)
     rank, world = (torch.distributed.get_rank(), torch.distributed.get_world_size()) if dist else (0, 1)
     say = (log or (lambda *_: None)) if rank == 0 else (lambda *_: None)
     if rank == 0:
@@ -392,20 +270,20 @@ def train(
 
     mine = split_scenes(lengths, world)[rank]
     local_lengths = [lengths[i] for i in mine]
-    steps_per_epoch = _agree_max(len(stream_schedule(local_lengths, cfg.batch_size, cfg.seed, 0)), dist)
+    steps_per_epoch = agree_max(len(stream_schedule(local_lengths, cfg.batch_size, cfg.seed, 0)), dist)
     use_amp = cfg.amp and device.type == "cuda"
     history: list[dict] = []
     start_stage, start_step = 1, 0
     if state_payload is not None:
         model.load_state_dict(state_payload["model"])
         start_stage = state_payload["stage"]
-        start_step = _resume_step(state_payload, steps_per_epoch, say)
+        start_step = resume_step(state_payload, steps_per_epoch, say)
         history = state_payload.get("history", [])
         say(f"resuming stage {start_stage} at step {start_step}")
     board = _tensorboard(work) if rank == 0 else None
 
     def save(payload: dict) -> None:
-        _save(ckpt_path, payload | {"config": asdict(cfg), "history": history, "world_size": world,
+        save_atomic(ckpt_path, payload | {"config": asdict(cfg), "history": history, "world_size": world,
                                     "steps_per_epoch": steps_per_epoch})  # fmt: skip
         write_train_log(history, work / "train_log.csv")
 
@@ -420,7 +298,7 @@ def train(
         lr = cfg.lr_stage1 if stage == 1 else cfg.lr_stage2
         mult = cfg.backbone_mult_stage1 if stage == 1 else cfg.backbone_mult_stage2
         opt = torch.optim.AdamW(
-            _param_groups(model, lr, mult, cfg.weight_decay), lr=lr, weight_decay=cfg.weight_decay
+            param_groups(model, lr, mult, cfg.weight_decay), lr=lr, weight_decay=cfg.weight_decay
         )
         scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
         warmup = min(cfg.warmup_iters, max(1, total // 10))
@@ -488,9 +366,9 @@ def train(
     if board is not None:
         board.close()
     final = work / "model.pt"
-    digests = _check_in_step(model) if dist else [weights_digest(model.state_dict())]
+    digests = check_in_step(model) if dist else [weights_digest(model.state_dict())]
     if rank == 0:
-        _save(final, {"model": model.state_dict(), "config": asdict(cfg), "model_config": _model_cfg_dict(model),
+        save_atomic(final, {"model": model.state_dict(), "config": asdict(cfg), "model_config": model_config_dict(model),
                       "history": history, "seconds": time.perf_counter() - t_start,
                       "steps_per_epoch": steps_per_epoch, "world_size": world,
                       "rank_digests": digests})  # fmt: skip
@@ -498,107 +376,3 @@ def train(
         torch.distributed.barrier()
         torch.distributed.destroy_process_group()
     return final
-
-
-def weights_digest(state: dict[str, torch.Tensor]) -> str:
-    """SHA-1 of a state dict (every parameter and buffer, in name order): equal digests, equal models."""
-    import hashlib
-
-    h = hashlib.sha1()
-    for name, t in sorted(state.items()):
-        h.update(name.encode())
-        h.update(t.detach().cpu().contiguous().numpy().tobytes())
-    return h.hexdigest()
-
-
-def _agree_max(value: int, dist: bool) -> int:
-    """The largest of every rank's ``value`` (the value itself in one process)."""
-    if not dist:
-        return value
-    t = torch.tensor([value], dtype=torch.long)
-    if torch.distributed.get_backend() == "nccl":
-        t = t.cuda()
-    torch.distributed.all_reduce(t, op=torch.distributed.ReduceOp.MAX)
-    return int(t.item())
-
-
-def _check_in_step(model: nn.Module) -> list[str]:
-    """Every rank's weights digest (recorded in ``model.pt``), after averaging the floating-point
-    buffers (BatchNorm running statistics: DDP hands rank 0's to every rank at the start of a
-    forward, so after the last one they differ). DDP keeps the parameters equal; a rank whose
-    parameters drifted (a bug, not bad luck) is an error."""
-    world = torch.distributed.get_world_size()
-    with torch.no_grad():
-        for buf in model.buffers():
-            if buf.is_floating_point():
-                torch.distributed.all_reduce(buf)
-                buf /= world
-    digests: list[str | None] = [None] * torch.distributed.get_world_size()
-    torch.distributed.all_gather_object(digests, weights_digest(model.state_dict()))
-    if len(set(digests)) != 1:
-        raise RuntimeError(f"distributed training: the ranks' weights differ ({digests})")
-    return [str(d) for d in digests]
-
-
-def _model_cfg_dict(model: nn.Module) -> dict:
-    return json.loads(json.dumps(asdict(model.cfg), default=list))
-
-
-def _init_distributed(device: torch.device) -> bool:
-    """Join the process group ``torchrun`` set up (NCCL for CUDA, gloo for the CPU); False alone."""
-    if int(os.environ.get("WORLD_SIZE", "1")) <= 1:
-        return False
-    if device.type == "cuda":
-        torch.cuda.set_device(device)
-    if not torch.distributed.is_initialized():
-        torch.distributed.init_process_group("nccl" if device.type == "cuda" else "gloo")
-    return True
-
-
-def load_model(checkpoint: str | os.PathLike[str], device: str = "cpu") -> tuple[nn.Module, dict]:
-    """A trained model from ``model.pt`` (or ``checkpoint.pt``) and its training config."""
-    payload = load_payload(checkpoint, map_location=device)
-    cfg = payload["config"]
-    if cfg.get("ablation") not in ABLATIONS:
-        raise BeyondSightError(
-            f"{checkpoint}: field 'config.ablation': unknown ablation {cfg.get('ablation')!r}"
-        )
-    try:
-        model = build_model(
-            str(cfg.get("preset")),
-            **(ABLATIONS[cfg["ablation"]] | model_overrides(cfg.get("model_overrides", {}))),
-        )
-        model.load_state_dict(payload["model"])
-    except (BeyondSightError, TypeError, ValueError) as e:
-        raise BeyondSightError(f"{checkpoint}: field 'config': {e}") from None
-    except RuntimeError as e:  # weights of another shape or with missing keys
-        first = str(e).strip().splitlines()[0][:200]
-        raise BeyondSightError(
-            f"{checkpoint}: field 'model': the weights do not fit the model ({first})"
-        ) from None
-    model.to(device).eval()
-    return model, cfg
-
-
-def export_checkpoint(src: str | os.PathLike[str], dst: str | os.PathLike[str], meta: dict) -> Path:
-    """A compact copy of ``model.pt`` for committing: fp16 weights, the configs, no loss history.
-
-    ``meta`` (what data it was trained on, the command) is written beside it as ``meta.json``;
-    `load_model` reads the fp16 weights back into the fp32 model.
-    """
-    payload = load_payload(src)
-    slim = {
-        "model": {k: (v.half() if v.is_floating_point() else v) for k, v in payload["model"].items()},
-        "config": payload["config"],
-        "model_config": payload.get("model_config"),
-        "seconds": payload.get("seconds"),
-        "steps_per_epoch": payload.get("steps_per_epoch"),
-        "final_losses": payload.get("history", [])[-1:] if payload.get("history") else [],
-    }
-    dst = Path(dst)
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    _save(dst, slim)
-    tmp = dst.with_name(".meta.json.tmp")
-    tmp.write_text(json.dumps(meta, indent=1))
-    os.replace(tmp, dst.with_name("meta.json"))
-    return dst
