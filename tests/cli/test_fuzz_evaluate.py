@@ -128,8 +128,7 @@ def test_a_driving_command_out_of_range_is_refused(files: tuple[Path, dict, dict
     next(iter(gt["samples"].values()))["command"] = 7
     code, err = run(["evaluate", "--gt", _write(tmp_path / "gt.json", gt), "--results",
                      _write(tmp_path / "res.json", res | {"plans": {}}), "--out", tmp_path / "m.json"])  # fmt: skip
-    if code != 0:  # plans are checked only when results have them
-        assert_refused(code, err, "gt.json", "command", outputs=[tmp_path / "m.json"], root=tmp_path)
+    assert_refused(code, err, "gt.json", "command", outputs=[tmp_path / "m.json"], root=tmp_path)
 
 
 def test_boxes_without_a_tracking_id_are_counted_not_dropped_silently(

@@ -75,3 +75,65 @@ def test_camera_encoder_accepts_any_backbone_and_keeps_views_apart() -> None:
         (2, 6, 16, 2, 4),
         (2, 6, 16, 1, 2),
     ]
+
+
+VIS = BEVConfig(
+    point_cloud_range=(-20.0, -20.0, -3.0, 20.0, 20.0, 5.0),
+    grid=(40, 40),
+    channels=(8, 16, 16),
+    visibility=True,
+)
+
+
+def _ring(radius: float, z: float = 0.5, n: int = 3600) -> torch.Tensor:
+    a = torch.linspace(-torch.pi, torch.pi, n + 1)[:-1]
+    return torch.stack([radius * a.cos(), radius * a.sin(), torch.full_like(a, z), torch.zeros_like(a),
+                        torch.zeros_like(a)], 1)  # fmt: skip
+
+
+def _cell(x: float, y: float) -> tuple[int, int]:
+    return int(y + 20.0), int(x + 20.0)  # 1 m cells: (row, col)
+
+
+def test_rays_make_free_space_up_to_their_returns_and_a_shadow_behind_an_object() -> None:
+    wall = _ring(15.0)
+    # a car at 8 m straight ahead: its returns replace the wall's in that sector
+    sector = wall[:, 0] > 0
+    sector &= (wall[:, 1] / wall[:, 0]).abs() < 0.1
+    car = wall[sector] * (8.0 / 15.0)
+    pts = torch.cat([wall[~sector], car])
+    raster = rasterize_points([pts], VIS, torch.zeros(1, 3))[0]
+    assert raster.shape == (NUM_RASTER_FEATURES + 2, 40, 40)
+    occupied, free, unknown = raster[0], raster[NUM_RASTER_FEATURES], raster[NUM_RASTER_FEATURES + 1]
+    assert ((occupied + free + unknown) == 1).all()  # every cell one of the three
+    assert free[_cell(-10.0, 0.0)] == 1 and free[_cell(0.0, 10.0)] == 1  # open space before the wall
+    assert unknown[_cell(-18.0, 0.0)] == 1  # beyond every return
+    assert free[_cell(5.0, 0.0)] == 1 and occupied[_cell(8.0, 0.3)] == 1
+    assert unknown[_cell(11.0, 0.0)] == 1  # the car's shadow, although the wall is at 15 m elsewhere
+    assert free[_cell(0.0, -11.0)] == 1  # beside the shadow the rays went on
+
+
+def test_high_returns_and_the_sensor_origin_are_taken_into_account() -> None:
+    facade = _ring(15.0, z=4.0)  # rays climbing from a sensor at 1.8 m: no evidence near the ground
+    raster = rasterize_points([facade], VIS, torch.tensor([[0.0, 0.0, 1.8]]))[0]
+    assert raster[NUM_RASTER_FEATURES].sum() == 0
+    # a ring on the ground around a sensor 10 m to the left, 1.8 m up: the rays come down under 1 m
+    # after 0.45 of their range, so the cells between 2.3 and 5 m from it are free, the rest not
+    ring = _ring(5.0, z=0.0) + torch.tensor([0.0, 10.0, 0.0, 0.0, 0.0])
+    shifted = rasterize_points([ring], VIS, torch.tensor([[0.0, 10.0, 1.8]]))[0]
+    free, unknown = shifted[NUM_RASTER_FEATURES], shifted[NUM_RASTER_FEATURES + 1]
+    assert free[_cell(3.5, 10.0)] == 1 and free[_cell(0.0, 13.5)] == 1
+    assert unknown[_cell(0.5, 10.5)] == 1 and unknown[_cell(0.0, 0.0)] == 1
+
+
+def test_the_visibility_channels_feed_the_encoder_and_leave_the_default_raster_alone() -> None:
+    pts = _ring(6.0)
+    plain = BEVConfig(point_cloud_range=VIS.point_cloud_range, grid=VIS.grid, channels=VIS.channels)
+    torch.testing.assert_close(
+        rasterize_points([pts], plain)[0], rasterize_points([pts], VIS)[0][:NUM_RASTER_FEATURES]
+    )
+    enc = BEVEncoder(VIS, 16)
+    maps = enc([pts, pts[:10]], torch.zeros(2, 3))
+    assert [m.shape[1] for m in maps] == [16, 16, 16] and enc.stages[0][0][
+        0
+    ].in_channels == NUM_RASTER_FEATURES + 2

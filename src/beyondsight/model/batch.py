@@ -25,7 +25,9 @@ Entry points
 `Batch` (B samples: consecutive frames of B different scenes, streamed in time order)
 -------------------------------------------------------------------------------------
 Sensor input, one of:
-- ``points``: list of B tensors ``(P_i, 5)`` x, y, z, intensity, ring in the ego frame (LiDAR);
+- ``points``: list of B tensors ``(P_i, 5)`` x, y, z, intensity, ring in the ego frame (LiDAR), and
+  optionally ``sensor_origin (B, 3)``, the LiDAR's position in the ego frame (the rays' origin of
+  the visibility raster; the ego origin when absent);
 - ``images (B, 6, 3, H, W)`` and ``lidar2img (B, 6, 4, 4)`` (ego frame -> pixel, homogeneous).
 Per sample: ``prev_to_cur (B, 4, 4)`` maps points of the previous ego frame into the current one;
 ``dt (B,)`` seconds since the previous frame; ``scene_start (B,) bool``; ``ego_status (B, 6)``
@@ -55,6 +57,7 @@ class Batch:
     ego_status: Tensor
     command: Tensor
     points: list[Tensor] | None = None
+    sensor_origin: Tensor | None = None
     images: Tensor | None = None
     lidar2img: Tensor | None = None
     gt_boxes: list[Tensor] | None = None

@@ -124,7 +124,9 @@ class BeyondSightModel(nn.Module):
                 raise ValueError("this model needs batch.points (LiDAR)")
             assert self.cfg.bev is not None
             return FeatureSet(
-                "bev", self.encoder(batch.points), point_cloud_range=self.cfg.bev.point_cloud_range
+                "bev",
+                self.encoder(batch.points, batch.sensor_origin),
+                point_cloud_range=self.cfg.bev.point_cloud_range,
             )
         if batch.images is None or batch.lidar2img is None:
             raise ValueError("this model needs batch.images and batch.lidar2img")

@@ -55,6 +55,9 @@ class BEVConfig:
     blocks: int = 2
     #: divides the intensity column (the simulator and nuScenes use a 0-255 scale).
     intensity_scale: float = 255.0
+    #: two more input channels from the rays of the sweep, free and unknown space
+    #: (`encoders.visibility_raster`): what tells "occluded" from "seen empty".
+    visibility: bool = False
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,8 @@
 
 BEV (the simulator has no cameras): points in the ego frame are binned into pillars of the
 ``point_cloud_range`` raster; each cell gets occupancy, log point count, max / mean / min height
-(normalised to the z range) and mean / max intensity; a small CNN (stride-2 stages) with an FPN-style
+(normalised to the z range) and mean / max intensity; with ``BEVConfig.visibility`` also free and
+unknown space from the rays (`visibility_raster`). A small CNN (stride-2 stages) with an FPN-style
 top-down path gives one ``embed_dims`` map per stage. Rows run along y and columns along x, the
 convention of `sampling.bev_grid`.
 
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 from typing import Final
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -24,16 +26,78 @@ from torch import Tensor, nn
 from beyondsight.model.config import BEVConfig, CameraConfig
 
 NUM_RASTER_FEATURES: Final[int] = 7
+NUM_VISIBILITY_FEATURES: Final[int] = 2
 _LOG_COUNT_SCALE: Final[float] = 1.0 / 4.0  # log1p(count) of ~50 points -> about 1
+#: azimuth bins of the visibility raster: 0.5 degrees, about the azimuth step of nuScenes' LIDAR_TOP
+#: at 20 Hz (0.33 degrees) and of the simulator's LiDAR, so that a bin holds a ray of every beam.
+VISIBILITY_AZIMUTH_BINS: Final[int] = 720
+#: range step (m) of the polar grid in which the rays are traced.
+VISIBILITY_RANGE_STEP: Final[float] = 0.4
+#: a ray is evidence of free space where it runs below this height (ego frame, metres; the ground
+#: is at about 0): there it passes through the column that a car, a cyclist or a pedestrian fills.
+#: A ray that runs over a car's roof and lands behind it says nothing about the car.
+VISIBILITY_MAX_Z: Final[float] = 1.0
 
 
-def rasterize_points(points: list[Tensor], cfg: BEVConfig) -> Tensor:
-    """Pillar statistics ``(B, 7, H, W)`` of B point clouds ``(P_i, >=4)`` (x, y, z, intensity, ...)."""
+def num_raster_features(cfg: BEVConfig) -> int:
+    """Input channels of the BEV raster of ``cfg``."""
+    return NUM_RASTER_FEATURES + (NUM_VISIBILITY_FEATURES if cfg.visibility else 0)
+
+
+def visibility_raster(points: Tensor, origin: Tensor, cfg: BEVConfig, occupied: Tensor) -> Tensor:
+    """``(2, H, W)`` free and unknown space of one sweep seen from the sensor at ``origin`` (3,).
+
+    "What You See Is What You Get" (Hu et al., CVPR 2020) in a polar grid around the sensor, in a
+    constant number of passes (no per-ray loop): every return is a straight ray from the sensor;
+    the part of it that runs below `VISIBILITY_MAX_Z` is marked in its azimuth bin, over that range
+    interval (a difference array and a cumulative sum along the range). A cell whose centre falls in
+    a marked polar cell, and that holds no return itself, is free; a cell neither free nor occupied
+    (``occupied (H, W)``: it holds a return) is unknown: in a shadow, above the rays' reach or beyond
+    every return. It runs unchanged on real nuScenes sweeps (the origin is the LIDAR_TOP's position
+    in the ego frame)."""
+    x0, y0, _, x1, y1, _ = cfg.point_cloud_range
+    rows, cols = cfg.grid
+    bins, step = VISIBILITY_AZIMUTH_BINS, VISIBILITY_RANGE_STEP
+    max_range = float(np.hypot(max(abs(x0), abs(x1)) + 2.0, max(abs(y0), abs(y1)) + 2.0))
+    n_range = int(np.ceil(max_range / step)) + 1
+    dx, dy = points[:, 0] - origin[0], points[:, 1] - origin[1]
+    r_hit = torch.hypot(dx, dy).clamp_min(1e-3)
+    z0, z_hit = origin[2], points[:, 2]
+    # the range interval where the ray z(r) = z0 + (z_hit - z0) r / r_hit runs below the limit
+    slope = (z_hit - z0) / r_hit
+    cross = (VISIBILITY_MAX_Z - z0) / torch.where(slope == 0, torch.full_like(slope, 1e-9), slope)
+    if float(z0) <= VISIBILITY_MAX_Z:  # starts low: low until it climbs over the limit
+        lo, hi = torch.zeros_like(r_hit), torch.where(slope > 0, torch.minimum(cross, r_hit), r_hit)
+    else:  # starts high: low only once it has come down under the limit
+        lo, hi = torch.where(slope < 0, cross, r_hit), r_hit
+    useful = hi > lo
+    az = ((torch.atan2(dy, dx) + torch.pi) / (2 * torch.pi) * bins).long().clamp_(0, bins - 1)[useful]
+    lo_i = (lo[useful] / step).ceil().long().clamp_(0, n_range - 1)
+    hi_i = (hi[useful] / step).floor().long().clamp_(0, n_range - 1) + 1
+    marks = points.new_zeros(bins * (n_range + 1))
+    marks.index_add_(0, az * (n_range + 1) + lo_i, torch.ones_like(lo_i, dtype=points.dtype))
+    marks.index_add_(0, az * (n_range + 1) + hi_i, -torch.ones_like(hi_i, dtype=points.dtype))
+    seen = marks.view(bins, n_range + 1).cumsum(1)[:, :n_range] > 0.5
+    xs = x0 + (torch.arange(cols, dtype=points.dtype, device=points.device) + 0.5) * (x1 - x0) / cols
+    ys = y0 + (torch.arange(rows, dtype=points.dtype, device=points.device) + 0.5) * (y1 - y0) / rows
+    cx, cy = xs[None, :] - origin[0], ys[:, None] - origin[1]
+    cb = ((torch.atan2(cy, cx) + torch.pi) / (2 * torch.pi) * bins).long().clamp_(0, bins - 1)
+    cr = (torch.hypot(cx, cy) / step).round().long().clamp_(0, n_range - 1)
+    free = seen[cb, cr] & ~occupied
+    unknown = ~free & ~occupied
+    return torch.stack([free.float(), unknown.float()])
+
+
+def rasterize_points(points: list[Tensor], cfg: BEVConfig, origins: Tensor | None = None) -> Tensor:
+    """Pillar statistics ``(B, 7, H, W)`` of B point clouds ``(P_i, >=4)`` (x, y, z, intensity, ...);
+    with ``cfg.visibility`` ``(B, 9, H, W)``, the rays cast from ``origins (B, 3)`` (the sensor in
+    the ego frame; the ego origin when None)."""
     x0, y0, z0, x1, y1, z1 = cfg.point_cloud_range
     rows, cols = cfg.grid
     out = []
-    for pts in points:
+    for b, pts in enumerate(points):
         pts = pts.to(torch.float32)
+        every = pts
         ix = ((pts[:, 0] - x0) / (x1 - x0) * cols).floor().long()
         iy = ((pts[:, 1] - y0) / (y1 - y0) * rows).floor().long()
         keep = (ix >= 0) & (ix < cols) & (iy >= 0) & (iy < rows) & (pts[:, 2] >= z0) & (pts[:, 2] < z1)
@@ -53,7 +117,12 @@ def rasterize_points(points: list[Tensor], cfg: BEVConfig) -> Tensor:
         feats = torch.stack(
             [occupied.float(), count.log1p() * _LOG_COUNT_SCALE, zmax, zmean, zmin, imean, imax], dim=0
         )
-        out.append(feats.view(NUM_RASTER_FEATURES, rows, cols))
+        feats = feats.view(NUM_RASTER_FEATURES, rows, cols)
+        if cfg.visibility:
+            origin = origins[b].to(pts) if origins is not None else pts.new_zeros(3)
+            vis = visibility_raster(every, origin, cfg, occupied.view(rows, cols))
+            feats = torch.cat([feats, vis])
+        out.append(feats)
     return torch.stack(out)
 
 
@@ -70,7 +139,7 @@ class BEVEncoder(nn.Module):
         super().__init__()
         self.cfg = cfg
         stages: list[nn.Module] = []
-        cin = NUM_RASTER_FEATURES
+        cin = num_raster_features(cfg)
         for i, c in enumerate(cfg.channels):
             blocks = [_conv_bn_relu(cin, c, stride=1 if i == 0 else 2)]
             blocks += [_conv_bn_relu(c, c) for _ in range(cfg.blocks - 1)]
@@ -83,9 +152,9 @@ class BEVEncoder(nn.Module):
     def num_levels(self) -> int:
         return len(self.cfg.channels)
 
-    def forward(self, points: list[Tensor]) -> list[Tensor]:
+    def forward(self, points: list[Tensor], origins: Tensor | None = None) -> list[Tensor]:
         device = self.lateral[0].weight.device
-        x = rasterize_points([p.to(device) for p in points], self.cfg)
+        x = rasterize_points([p.to(device) for p in points], self.cfg, origins)
         feats = []
         for stage in self.stages:
             x = stage(x)

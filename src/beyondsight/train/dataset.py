@@ -61,6 +61,7 @@ class Frame:
     scene_start: bool
     images: np.ndarray | None = None  # (6, 3, H, W) normalised, camera input only
     lidar2img: NDArrayFloat | None = None  # (6, 4, 4) ego frame -> network-input pixels
+    sensor_origin: NDArrayFloat | None = None  # (3,) the LiDAR in the ego frame
 
 
 @dataclass
@@ -230,6 +231,7 @@ class SceneDataset:
             track_ids=self.instance[rows], future=future, future_mask=fmask, ego_future=ego_future,
             ego_future_mask=emask, ego_status=ego_status, command=command_from_future(ego_future, emask),
             prev_to_cur=prev_to_cur, dt=dt, scene_start=k == 0, images=images,
+            sensor_origin=sc.lidar_to_ego[k][:3, 3].copy(),
             lidar2img=None if lidar2img is None else lidar2img.astype(np.float32),
         )  # fmt: skip
 

@@ -25,6 +25,9 @@ def collate(frames: list[Frame], device: torch.device | str = "cpu") -> Batch:
         ego_status=t(np.stack([f.ego_status for f in frames])),
         command=t([f.command for f in frames], torch.long),
         points=[t(f.points) for f in frames],
+        sensor_origin=None
+        if frames[0].sensor_origin is None
+        else t(np.stack([f.sensor_origin for f in frames])),
         gt_boxes=[t(f.boxes) for f in frames],
         gt_labels=[t(f.labels, torch.long) for f in frames],
         gt_observable=[t(f.observable, torch.bool) for f in frames],
