@@ -198,6 +198,8 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--amp", action=argparse.BooleanOptionalAction, default=d.amp,
                    help="mixed precision (CUDA only)")  # fmt: skip
     p.add_argument("--threads", type=int, default=None, help="intra-op threads (default: 1 on CPU)")
+    p.add_argument("--augment", action="store_true",
+                   help="scene-consistent yaw / mirror / scale augmentation in stage 1 (LiDAR presets)")  # fmt: skip
     p.add_argument(
         "--checkpoint-every", type=int, default=d.checkpoint_every, help="steps between checkpoints"
     )
@@ -225,7 +227,7 @@ def _run_train(args: argparse.Namespace) -> None:
         lr_stage1=lr1, lr_stage2=lr2, warmup_iters=args.warmup, weight_decay=args.weight_decay,
         grad_clip=args.grad_clip, amp=args.amp, threads=args.threads, checkpoint_every=args.checkpoint_every,
         seed=args.seed, device=args.device, model_overrides=_overrides(args.model_override),
-        pretrained=args.pretrained,
+        pretrained=args.pretrained, augment=args.augment,
     )  # fmt: skip
     out = train(args.dataroot, args.version, args.work_dir, cfg, resume=args.resume, progress=True, log=print)
     import os

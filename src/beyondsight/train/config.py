@@ -33,5 +33,7 @@ class TrainConfig:
     amp: bool = True
     threads: int | None = None
     model_overrides: dict = field(default_factory=dict)
+    #: scene-consistent 3D augmentation of stage 1 (`augment`: yaw, mirror, scale; LiDAR input)
+    augment: bool = False
     #: ImageNet / SparseDrive weights for a camera model's ResNet (`model.pretrained`); not read on resume.
     pretrained: str | None = None

@@ -33,6 +33,7 @@ from ..core.errors import BeyondSightError
 from ..model.anchors import kmeans_anchors, kmeans_trajectories
 from ..model.beyondsight import build_model
 from ..model.instance_bank import with_assignment
+from .augment import SceneAug, augment_frame, draw_scene_aug
 from .checkpoints import (
     export_checkpoint,
     load_model,
@@ -119,6 +120,11 @@ def _image_aug(ds: SceneDataset, seed: int, epoch: int, scene: int):
     from .cameras import draw_image_aug
 
     return draw_image_aug(np.random.default_rng([seed, epoch, scene]))
+
+
+def _scene_aug(seed: int, epoch: int, scene: int) -> SceneAug:
+    """The 3D augmentation of one scene in one epoch: one draw for the whole stream."""
+    return draw_scene_aug(np.random.default_rng([seed, epoch, scene, 1]))
 
 
 def param_groups(model: nn.Module, lr: float, mult: float, wd: float) -> list[dict]:
@@ -321,6 +327,9 @@ def train(
             frames = [
                 ds.frame(mine[si], k, _image_aug(ds, cfg.seed, epoch, mine[si])) for si, k in schedule[pos]
             ]
+            if cfg.augment and stage == 1 and ds.image_size is None:
+                frames = [augment_frame(f, _scene_aug(cfg.seed, epoch, mine[si]))
+                          for f, (si, _) in zip(frames, schedule[pos], strict=True)]  # fmt: skip
             if temporal is None:  # (re)start: every stream begins a fresh temporal state
                 for f in frames:
                     f.scene_start = True
