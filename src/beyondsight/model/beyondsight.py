@@ -28,7 +28,7 @@ from beyondsight.model.anchors import AnchorEncoder, decode_boxes, grid_anchors
 from beyondsight.model.batch import Batch, DetOutput, Outputs
 from beyondsight.model.config import ModelConfig
 from beyondsight.model.detection import ObservationDecoder
-from beyondsight.model.encoders import BEVEncoder, CameraEncoder
+from beyondsight.model.encoders import NUM_RASTER_FEATURES, BEVEncoder, CameraEncoder
 from beyondsight.model.fusion import PosteriorFusionDecoder
 from beyondsight.model.instance_bank import (
     Propagated,
@@ -123,10 +123,12 @@ class BeyondSightModel(nn.Module):
             if batch.points is None:
                 raise ValueError("this model needs batch.points (LiDAR)")
             assert self.cfg.bev is not None
+            raster = self.encoder.rasterize(batch.points, batch.sensor_origin)
             return FeatureSet(
                 "bev",
-                self.encoder(batch.points, batch.sensor_origin),
+                self.encoder.from_raster(raster),
                 point_cloud_range=self.cfg.bev.point_cloud_range,
+                visibility=raster[:, NUM_RASTER_FEATURES:] if self.cfg.bev.visibility else None,
             )
         if batch.images is None or batch.lidar2img is None:
             raise ValueError("this model needs batch.images and batch.lidar2img")
@@ -182,7 +184,7 @@ class BeyondSightModel(nn.Module):
         fusion = obs_logit = None
         posterior = obs_layers[-1]
         if self.fusion is not None:
-            fusion, obs_logit, _ = self.fusion(prior, posterior, valid, self.anchor_encoder, dt)
+            fusion, obs_logit, _ = self.fusion(prior, posterior, valid, self.anchor_encoder, dt, feats)
             posterior = fusion
 
         conf = posterior.cls.detach().max(dim=-1).values.sigmoid()

@@ -160,6 +160,11 @@ class ModelConfig:
     #: observation confidence, time since and frames with support; `instance_bank.update_evidence`),
     #: so that it can tell an actor that was seen and is now hidden from a carried false positive.
     prior_evidence: bool = False
+    #: the Posterior Fusion Decoder (and so the observability head) also sees the share of free and
+    #: of unknown space under each box (`fusion.box_visibility`, from the raster of
+    #: ``BEVConfig.visibility``), through a zero-initialised projection: a carried box in seen-empty
+    #: space is a false positive, one in a LiDAR shadow may be a hidden actor.
+    visibility_evidence: bool = False
     #: the fusion keeps a propagated actor's prior only while no other observation query on it
     #: reaches min(prior confidence, this) (`fusion.select_proposals`).
     fusion_observed_threshold: float = 0.2
@@ -188,6 +193,12 @@ class ModelConfig:
             raise ValueError("input 'camera' needs a CameraConfig")
         if self.posterior_fusion and not self.temporal_prior:
             raise ValueError("posterior_fusion fuses the temporal prior: it needs temporal_prior=True")
+        if self.visibility_evidence and not (
+            self.posterior_fusion and self.bev is not None and self.bev.visibility
+        ):
+            raise ValueError(
+                "visibility_evidence needs posterior_fusion and a BEV input with bev.visibility=True"
+            )
         if self.prior_evidence and not self.temporal_prior:
             raise ValueError("prior_evidence is an input of the temporal prior: needs temporal_prior=True")
         if self.observability_head and not self.posterior_fusion:

@@ -152,9 +152,16 @@ class BEVEncoder(nn.Module):
     def num_levels(self) -> int:
         return len(self.cfg.channels)
 
-    def forward(self, points: list[Tensor], origins: Tensor | None = None) -> list[Tensor]:
+    def rasterize(self, points: list[Tensor], origins: Tensor | None = None) -> Tensor:
+        """The input raster ``(B, C, H, W)`` of the CNN (`rasterize_points`)."""
         device = self.lateral[0].weight.device
-        x = rasterize_points([p.to(device) for p in points], self.cfg, origins)
+        return rasterize_points([p.to(device) for p in points], self.cfg, origins)
+
+    def forward(self, points: list[Tensor], origins: Tensor | None = None) -> list[Tensor]:
+        return self.from_raster(self.rasterize(points, origins))
+
+    def from_raster(self, x: Tensor) -> list[Tensor]:
+        """The multi-scale maps of a raster from `rasterize`."""
         feats = []
         for stage in self.stages:
             x = stage(x)

@@ -24,13 +24,16 @@ where the observation loses confidence.
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from beyondsight.model.anchors import L, W, X, Y
 from beyondsight.model.batch import DetOutput
 from beyondsight.model.config import ModelConfig
 from beyondsight.model.detection import RefineModule
+from beyondsight.model.encoders import NUM_VISIBILITY_FEATURES
 from beyondsight.model.prior import QueryLayer, residual_logits
+from beyondsight.model.sampling import FeatureSet, bev_grid, box_keypoints
 
 #: bounds (metres) of the radius within which an observation query counts as the same actor.
 SAME_ACTOR_RADIUS_M = (1.0, 2.5)
@@ -90,6 +93,11 @@ class PosteriorFusionDecoder(nn.Module):
             if cfg.observability_head
             else None
         )
+        # zero-initialised: a model trained without the evidence computes the same with it, at first
+        self.evidence = nn.Linear(NUM_VISIBILITY_FEATURES, d) if cfg.visibility_evidence else None
+        if self.evidence is not None:
+            nn.init.zeros_(self.evidence.weight)
+            nn.init.zeros_(self.evidence.bias)
 
     def forward(
         self,
@@ -98,15 +106,35 @@ class PosteriorFusionDecoder(nn.Module):
         valid: Tensor,
         anchor_encoder: nn.Module,
         dt: Tensor,
+        feats: FeatureSet | None = None,
     ) -> tuple[DetOutput, Tensor | None, Tensor | None]:
-        """``(posterior, observability logits (B, N) | None, take_prior (B, K) | None)``."""
+        """``(posterior, observability logits (B, N) | None, take_prior (B, K) | None)``; ``feats``
+        carries the visibility raster when the model uses it."""
         if prior is None:
             feature, anchor, base, take = obs.feature, obs.anchor, obs.cls, None
         else:
             feature, anchor, base, take = select_proposals(prior, obs, valid, self.observed_threshold)
+        if self.evidence is not None:
+            if feats is None or feats.visibility is None:
+                raise ValueError("visibility_evidence needs the visibility raster in the features")
+            feature = feature + self.evidence(box_visibility(feats, anchor))
         pos = anchor_encoder(anchor)
         feature = self.layer(feature, pos)
         anchor, delta, quality = self.head(feature, anchor, pos, dt)
         cls = base + delta
         logit = None if self.observability is None else self.observability(feature).squeeze(-1)
         return DetOutput(cls=cls, anchor=anchor, feature=feature, quality=quality), logit, take
+
+
+def box_visibility(feats: FeatureSet, anchor: Tensor) -> Tensor:
+    """``(B, N, 2)``: the mean free and unknown space at each box's 7 fixed keypoints (centre and
+    the faces' centres), bilinear on the visibility raster; 0 and 1 outside its range."""
+    assert feats.visibility is not None and feats.point_cloud_range is not None
+    keypoints = box_keypoints(anchor.detach())
+    grid, valid = bev_grid(keypoints, feats.point_cloud_range)
+    sampled = F.grid_sample(
+        feats.visibility, grid, mode="bilinear", padding_mode="border", align_corners=False
+    )
+    outside = sampled.new_tensor([0.0, 1.0])[None, :, None, None]
+    sampled = torch.where(valid[:, None], sampled, outside)  # (B, 2, N, P)
+    return sampled.mean(dim=-1).permute(0, 2, 1)

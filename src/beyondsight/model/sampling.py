@@ -55,6 +55,8 @@ class FeatureSet:
     point_cloud_range: tuple[float, ...] | None = None
     lidar2img: Tensor | None = None
     image_size: tuple[int, int] | None = None
+    #: ``(B, 2, H, W)`` free and unknown space over ``point_cloud_range`` (`encoders.visibility_raster`)
+    visibility: Tensor | None = None
 
     @property
     def num_views(self) -> int:
