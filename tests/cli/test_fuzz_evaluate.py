@@ -73,28 +73,16 @@ def _check(tmp: Path, gt: dict, res: dict, hostile_file: str, field: str) -> Non
     assert leftovers(tmp) == []
 
 
+@pytest.mark.parametrize("key, name", [("results", "res.json"), ("samples", "gt.json")])
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data(), value=HOSTILE)
-def test_a_hostile_results_field_scores_or_is_refused_in_one_line(
-    files: tuple[Path, dict, dict], tmp_path: Path, data: st.DataObject, value: object
+def test_a_hostile_field_scores_or_is_refused_in_one_line(
+    files: tuple[Path, dict, dict], tmp_path: Path, key: str, name: str, data: st.DataObject, value: object
 ) -> None:
-    _, gt, res = files
-    res = copy.deepcopy(res)
-    box, field = _box_field(res, "results", data)
+    _, gt, res = copy.deepcopy(files)
+    box, field = _box_field(res if key == "results" else gt, key, data)
     box[field] = value
-    _check(tmp_path, gt, res, "res.json", field)
-
-
-@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(data=st.data(), value=HOSTILE)
-def test_a_hostile_gt_field_scores_or_is_refused_in_one_line(
-    files: tuple[Path, dict, dict], tmp_path: Path, data: st.DataObject, value: object
-) -> None:
-    _, gt, res = files
-    gt = copy.deepcopy(gt)
-    box, field = _box_field(gt, "samples", data)
-    box[field] = value
-    _check(tmp_path, gt, res, "gt.json", field)
+    _check(tmp_path, gt, res, name, field)
 
 
 @pytest.mark.parametrize(
@@ -103,6 +91,9 @@ def test_a_hostile_gt_field_scores_or_is_refused_in_one_line(
      ("res", "rotation", [0.0, 0.0, 0.0, 0.0], "rotation"),
      ("res", "detection_score", math.nan, "detection_score"),
      ("res", "detection_name", "ufo", "detection_name"),
+     ("res", "detection_score", 10**400, "detection_score"),  # beyond float range
+     ("gt", "num_pts", 10**30, "num_pts"),  # beyond int64
+     ("gt", "last_obs_accel", 10**400, "last_obs_accel"),
      ("gt", "provenance", "guessed", "provenance"),
      ("gt", "size", [1.0, -2.0, 1.0], "size")],
 )  # fmt: skip

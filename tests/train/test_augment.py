@@ -9,12 +9,11 @@ import numpy as np
 import pytest
 
 from beyondsight.core.geometry import transform_points
-from beyondsight.permanence.extend import extend
-from beyondsight.sim.simulate import SimConfig, simulate
 from beyondsight.train.augment import SceneAug, augment_frame
 from beyondsight.train.config import TrainConfig
 from beyondsight.train.dataset import SceneDataset
 from beyondsight.train.loop import train
+from sim_data import simulated_root
 from train_overrides import TINY
 
 VERSION = "v1.0-sim-permanence"
@@ -22,9 +21,7 @@ VERSION = "v1.0-sim-permanence"
 
 @pytest.fixture(scope="module")
 def ds(tmp_path_factory: pytest.TempPathFactory) -> SceneDataset:
-    root = tmp_path_factory.mktemp("augment") / "data"
-    simulate(root, scenes=2, seed=6, workers=1, config=SimConfig(n_keyframes=6))
-    extend(root, "v1.0-sim", workers=1)
+    root = simulated_root(tmp_path_factory.mktemp("augment") / "data", 2, 6, 6)
     return SceneDataset(root, VERSION, "train")
 
 

@@ -14,11 +14,10 @@ from pathlib import Path
 import pytest
 import torch
 
-from beyondsight.permanence.extend import extend
-from beyondsight.sim.simulate import SimConfig, simulate
 from beyondsight.train.checkpoints import load_payload, weights_digest
 from beyondsight.train.distributed import resume_step, split_scenes
 from beyondsight.train.streams import stream_schedule
+from sim_data import simulated_root
 from train_overrides import TINY
 
 
@@ -55,9 +54,7 @@ def test_resume_with_another_number_of_ranks_keeps_the_epoch_fraction() -> None:
 
 @pytest.fixture(scope="module")
 def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    root = tmp_path_factory.mktemp("ddp") / "data"
-    simulate(root, scenes=4, seed=2, workers=1, config=SimConfig(n_keyframes=5))
-    extend(root, "v1.0-sim", workers=1)
+    root = simulated_root(tmp_path_factory.mktemp("ddp") / "data", 4, 2, 5)
     return root
 
 

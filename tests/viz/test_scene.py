@@ -10,16 +10,13 @@ import pytest
 from matplotlib.colors import to_rgb
 from matplotlib.image import imread
 
-from beyondsight.permanence.extend import extend
-from beyondsight.sim.simulate import SimConfig, simulate
 from beyondsight.viz.scene import HIDDEN_COLOR, PROVENANCE_COLORS, parse_frames, plot_scene
+from sim_data import simulated_root
 
 
 @pytest.fixture(scope="module")
 def root(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    root = tmp_path_factory.mktemp("scene") / "data"
-    simulate(root, scenes=2, seed=3, workers=1, config=SimConfig(n_keyframes=12))
-    extend(root, "v1.0-sim", workers=1)
+    root = simulated_root(tmp_path_factory.mktemp("scene") / "data", 2, 3, 12)
     return root
 
 

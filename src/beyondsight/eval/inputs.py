@@ -152,6 +152,13 @@ def _read_json(obj: Mapping[str, Any] | str | os.PathLike[str], what: str) -> Ma
     return data
 
 
+def is_json_real(x: Any) -> bool:
+    """A JSON number that is a float64 (not a boolean, not an integer beyond float range)."""
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        return False
+    return not isinstance(x, int) or abs(x) < 2**1023
+
+
 def _fast_matrix(col: list[Any], width: int) -> NDArrayFloat | None:
     """(n, width) float array of a list of number lists, or None when it needs the careful path
     (wrong lengths, or anything but int/float: `array.array` rejects strings and None)."""
@@ -164,7 +171,7 @@ def _fast_matrix(col: list[Any], width: int) -> NDArrayFloat | None:
         if bool in set(map(type, chain.from_iterable(col))):
             return None  # JSON true / false are ints to `array`: the careful path names them
         buf = array.array("d", chain.from_iterable(col))
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         return None
     return np.frombuffer(buf, dtype=np.float64).reshape(n, width).copy()
 
@@ -220,7 +227,7 @@ class _Boxes:
                 if isinstance(v, (str, bytes, Mapping)) or not isinstance(v, Sequence) or len(v) != width:
                     raise self.fail(i, field, f"must be a list of {width} numbers, got {v!r}")
                 for x in v:
-                    if isinstance(x, bool) or not (x is None or isinstance(x, (int, float))):
+                    if not (x is None or is_json_real(x)):
                         raise self.fail(i, field, f"must be a list of {width} numbers, got {v!r}")
             arr = np.array([[math.nan if x is None else x for x in v] for v in col], dtype=np.float64)
         bad = np.isinf(arr) if allow_nan else ~np.isfinite(arr)
@@ -239,11 +246,11 @@ class _Boxes:
         col = self.column(field, default, required=default is None)
         try:
             arr = np.frombuffer(array.array("d", col), dtype=np.float64).copy()
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             arr = None
         if arr is None or any(type(x) is bool for x in col):
             for i, x in enumerate(col):
-                if isinstance(x, bool) or not isinstance(x, (int, float)):
+                if not is_json_real(x):
                     raise self.fail(i, field, f"must be a number, got {x!r}")
             arr = np.array(col, dtype=np.float64)
         bad = ~np.isfinite(arr)
@@ -405,8 +412,8 @@ def load_gt(
     common = _common(bx, ego)
     num_pts_col = bx.column("num_pts")
     for i, x in enumerate(num_pts_col):
-        if isinstance(x, bool) or not isinstance(x, int) or x < 0:
-            if not (isinstance(x, float) and x.is_integer() and x >= 0):
+        if isinstance(x, bool) or not isinstance(x, int) or not 0 <= x < 2**63:
+            if not (isinstance(x, float) and x.is_integer() and 0 <= x < 2**63):
                 raise bx.fail(i, "num_pts", f"must be a non-negative integer, got {x!r}")
     num_pts = np.array(num_pts_col, dtype=np.int64).reshape(-1)
     obs_col = bx.column("observable", None, required=False)
@@ -505,7 +512,7 @@ def _check_optional(bx: _Boxes) -> None:
     has_obs = [i for i, b in enumerate(bx.boxes) if "observability_score" in b]
     for i in has_obs:
         x = bx.boxes[i]["observability_score"]
-        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+        if not is_json_real(x) or not math.isfinite(x):
             raise bx.fail(i, "observability_score", f"must be a finite number, got {x!r}")
     has_traj = [i for i, b in enumerate(bx.boxes) if "trajs" in b or "traj_scores" in b]
     if not has_traj:

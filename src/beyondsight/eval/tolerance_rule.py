@@ -34,7 +34,7 @@ from beyondsight.core.constants import PAPER_TOLERANCE
 from beyondsight.core.errors import BeyondSightError
 from beyondsight.core.io import read_json
 from beyondsight.core.types import NDArrayFloat
-from beyondsight.eval.inputs import EvalInputError
+from beyondsight.eval.inputs import EvalInputError, is_json_real
 
 Coefficients = dict[str, tuple[float, float, float]]
 
@@ -71,7 +71,7 @@ def normalize_tolerance(tolerance: Mapping[str, Any] | str | os.PathLike[str] | 
             isinstance(v, (str, bytes))
             or not isinstance(v, Sequence)
             or len(v) != 3
-            or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in v)
+            or any(not is_json_real(x) for x in v)
         ):
             raise EvalInputError(f"tolerance: group {g!r}: must be 3 numbers (alpha, beta, gamma), got {v!r}")
         if any(not math.isfinite(x) or x < 0 for x in v):

@@ -46,7 +46,7 @@ import numpy.typing as npt
 
 from beyondsight.core.classes import DETECTION_NAMES, TRACKING_NAMES
 from beyondsight.core.types import NDArrayInt
-from beyondsight.eval.inputs import EvalInputError, GroundTruth, PredBoxes, devkit_filter
+from beyondsight.eval.inputs import EvalInputError, GroundTruth, PredBoxes, devkit_filter, is_json_real
 
 TRACKING_SUBSETS: Final[tuple[str, ...]] = ("nuscenes", "all")
 #: overall metrics kept in metrics.json (the devkit's `TrackingMetrics.serialize` keys).
@@ -145,7 +145,7 @@ def prediction_tracking_scores(results_raw: Mapping[str, Any], preds: PredBoxes)
         for j, b in enumerate(boxes):
             if "tracking_score" in b:
                 x = b["tracking_score"]
-                if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+                if not is_json_real(x) or not math.isfinite(x):
                     raise EvalInputError(
                         f"results: sample {tok!r} box {j}: field 'tracking_score': "
                         f"must be a finite number, got {x!r}"
