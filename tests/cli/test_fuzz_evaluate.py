@@ -144,3 +144,17 @@ def test_export_gt_refuses_an_unknown_split_in_one_line(
     code, err = run(["export-gt", "--dataroot", root, "--version", "v1.0-hand-permanence", "--split", "nope",
                      "--out", out])  # fmt: skip
     assert_refused(code, err, "nope", outputs=[out], root=tmp_path)
+
+
+@pytest.mark.parametrize("timestamp", [10**400, 1e300])
+def test_a_sample_timestamp_out_of_range_is_refused(
+    files: tuple[Path, dict, dict], tmp_path: Path, timestamp
+) -> None:
+    gt, res = copy.deepcopy(files[1]), copy.deepcopy(files[2])
+    next(iter(gt["samples"].values()))["timestamp"] = timestamp
+    for i, b in enumerate(b for v in res["results"].values() for b in v):
+        b["tracking_id"] = f"t{i}"  # tracking reads the timestamps
+    out = tmp_path / "m.json"
+    code, err = run(["evaluate", "--gt", _write(tmp_path / "gt.json", gt), "--results",
+                     _write(tmp_path / "res.json", res), "--out", out])  # fmt: skip
+    assert_refused(code, err, "timestamp", outputs=[out], root=tmp_path)

@@ -77,6 +77,7 @@ def test_extend_on_a_hostile_table_works_or_is_refused_in_one_line(
      ("sample_annotation", "rotation", [0.0, 0.0, 0.0, 0.0]),
      ("sample_annotation", "rotation", [2.0, 0.0, 0.0, 0.0]),
      ("sample_annotation", "translation", [True, 0.0, 0.85]),
+     ("sample_annotation", "translation", [10**400, 0.0, 0.85]),  # beyond float range
      ("sample_annotation", "num_lidar_pts", -3),
      ("sample", "next", "cycle")],
 )  # fmt: skip

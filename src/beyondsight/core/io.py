@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +48,14 @@ def check_output_path(path: str | os.PathLike[str], what: str = "--out") -> Path
     if p.exists() and not os.access(p, os.W_OK):
         raise BeyondSightError(f"{what} {p}: not writable")
     return p
+
+
+def is_json_real(x: Any) -> bool:
+    """A JSON number that converts to a float64: not a boolean, not an integer beyond float range
+    (``math.isfinite`` and ``float`` raise ``OverflowError`` on those)."""
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        return False
+    return not isinstance(x, int) or abs(x) <= sys.float_info.max
 
 
 def write_text_atomic(path: str | os.PathLike[str], text: str) -> Path:

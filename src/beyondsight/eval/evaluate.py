@@ -35,7 +35,7 @@ from beyondsight.eval.detection import (
     evaluate_subsets,
     subset_specs,
 )
-from beyondsight.eval.inputs import EvalInputError, _read_json, load_gt, load_results
+from beyondsight.eval.inputs import EvalInputError, load_gt, load_results, read_json_object
 from beyondsight.eval.motion import MOTION_CLASSES, evaluate_motion, gt_futures, has_trajectories
 from beyondsight.eval.occlusion import BUCKETS, evaluate_occlusion
 from beyondsight.eval.planning import (
@@ -93,8 +93,8 @@ def evaluate(
     if subset is not None and subset not in EVAL_SUBSETS:
         raise EvalInputError(f"unknown subset {subset!r}; known: {', '.join(EVAL_SUBSETS)}")
     check_ignore_rule(ignore_rule)
-    gt_raw = _read_json(gt, "gt")
-    res_raw = _read_json(results, "results")
+    gt_raw = read_json_object(gt, "gt")
+    res_raw = read_json_object(results, "results")
     coefficients = normalize_tolerance(tolerance)
     g = load_gt(gt_raw, None if isinstance(gt, Mapping) else os.fspath(gt))
     p = load_results(res_raw, g, None if isinstance(results, Mapping) else os.fspath(results))

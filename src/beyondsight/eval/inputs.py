@@ -43,7 +43,7 @@ import numpy.typing as npt
 from beyondsight.core.classes import ATTRIBUTE_NAMES, CLASS_RANGE, DETECTION_NAMES
 from beyondsight.core.constants import MAX_BOXES_PER_SAMPLE
 from beyondsight.core.errors import BeyondSightError
-from beyondsight.core.io import read_json
+from beyondsight.core.io import is_json_real, read_json
 from beyondsight.core.types import NDArrayBool, NDArrayFloat, NDArrayInt
 from beyondsight.nuscenes.schema import PROVENANCES
 
@@ -138,7 +138,7 @@ class GroundTruth:
 # reading
 
 
-def _read_json(obj: Mapping[str, Any] | str | os.PathLike[str], what: str) -> Mapping[str, Any]:
+def read_json_object(obj: Mapping[str, Any] | str | os.PathLike[str], what: str) -> Mapping[str, Any]:
     """A JSON object from a path (or ``obj`` itself when already loaded); any unreadable, invalid or
     hostile file (deep nesting, huge integers) is a one-line `EvalInputError` naming it."""
     if isinstance(obj, Mapping):
@@ -150,13 +150,6 @@ def _read_json(obj: Mapping[str, Any] | str | os.PathLike[str], what: str) -> Ma
     if not isinstance(data, Mapping):
         raise EvalInputError(f"{what}: top level must be an object")
     return data
-
-
-def is_json_real(x: Any) -> bool:
-    """A JSON number that is a float64 (not a boolean, not an integer beyond float range)."""
-    if isinstance(x, bool) or not isinstance(x, (int, float)):
-        return False
-    return not isinstance(x, int) or abs(x) < 2**1023
 
 
 def _fast_matrix(col: list[Any], width: int) -> NDArrayFloat | None:
@@ -374,7 +367,7 @@ def load_gt(
     if isinstance(gt, GroundTruth):
         return gt
     what = _name(gt, "gt", name)
-    data = _read_json(gt, what)
+    data = read_json_object(gt, what)
     samples = _samples_mapping(data, "samples", what)
     tokens = tuple(samples.keys())
     ego = np.zeros((len(tokens), 3))
@@ -468,7 +461,7 @@ def load_results(
     if isinstance(results, PredBoxes):
         return results
     what = _name(results, "results", name)
-    data = _read_json(results, what)
+    data = read_json_object(results, what)
     res = _samples_mapping(data, "results", what)
     index = gt.sample_index
     for tok in gt.sample_tokens:

@@ -34,10 +34,10 @@ from beyondsight.eval.inputs import (
     EvalInputError,
     GroundTruth,
     PredBoxes,
-    _read_json,
     devkit_filter,
     load_gt,
     load_results,
+    read_json_object,
 )
 from beyondsight.eval.matching import candidate_pairs
 
@@ -61,7 +61,7 @@ def last_sight_scores(
     """Per GT box (file order): for an unobservable box, the best score among the same-class
     predictions within ``radius_m`` of its actor's last observable box; NaN where the actor was
     not observable before, or was missed there. NaN for observable boxes."""
-    raw = _read_json(gt, "gt")
+    raw = read_json_object(gt, "gt")
     g = load_gt(raw)
     return _last_sight(raw, g, load_results(results, g), radius_m)[0]
 
@@ -111,8 +111,8 @@ def persistence_oracle(
     the module docstring), and the counts. The input mappings are not modified."""
     if score not in ("last_sight", "one"):
         raise ValueError(f"score must be 'last_sight' or 'one', not {score!r}")
-    raw_gt = _read_json(gt, "gt")
-    raw_res = _read_json(results, "results")
+    raw_gt = read_json_object(gt, "gt")
+    raw_res = read_json_object(results, "results")
     g = load_gt(raw_gt)
     last = _last_sight(raw_gt, g, load_results(raw_res, g), radius_m)[0]
     return _with_oracle(raw_gt, raw_res, g, last, score)
@@ -156,8 +156,8 @@ def persistence_bounds(
 
     check_ignore_rule(ignore_rule)
 
-    raw_gt = _read_json(gt, "gt")
-    raw_res = _read_json(results, "results")
+    raw_gt = read_json_object(gt, "gt")
+    raw_res = read_json_object(results, "results")
     g = load_gt(raw_gt)
     preds = load_results(raw_res, g)
     last, now = _last_sight(raw_gt, g, preds, radius_m)
@@ -198,7 +198,7 @@ def retention(
 
     ``{"t", "n", "kept", "score_ratio"}``, one entry per non-empty bin. The paper's claim in one
     curve: a baseline's ``kept`` falls with t, a permanence model's stays."""
-    raw_gt = _read_json(gt, "gt")
+    raw_gt = read_json_object(gt, "gt")
     g = load_gt(raw_gt)
     last, now = _last_sight(raw_gt, g, load_results(results, g), radius_m)
     return _retention(g, last, now, step_s, max_s)

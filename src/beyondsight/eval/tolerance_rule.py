@@ -31,10 +31,9 @@ import numpy.typing as npt
 
 from beyondsight.core.classes import DETECTION_NAMES, TOLERANCE_GROUP, TOLERANCE_GROUPS
 from beyondsight.core.constants import PAPER_TOLERANCE
-from beyondsight.core.errors import BeyondSightError
-from beyondsight.core.io import read_json
+from beyondsight.core.io import is_json_real
 from beyondsight.core.types import NDArrayFloat
-from beyondsight.eval.inputs import EvalInputError, is_json_real
+from beyondsight.eval.inputs import EvalInputError, read_json_object
 
 Coefficients = dict[str, tuple[float, float, float]]
 
@@ -43,13 +42,7 @@ def normalize_tolerance(tolerance: Mapping[str, Any] | str | os.PathLike[str] | 
     """The tolerance as ``{group: (alpha, beta, gamma)}`` for all four groups (see module doc)."""
     if tolerance is None:
         return {g: tuple(map(float, PAPER_TOLERANCE[g])) for g in TOLERANCE_GROUPS}  # type: ignore[misc]
-    if not isinstance(tolerance, Mapping):
-        try:
-            tolerance = read_json(tolerance, "tolerance")
-        except BeyondSightError as e:
-            raise EvalInputError(str(e)) from None
-        if not isinstance(tolerance, Mapping):
-            raise EvalInputError("tolerance: top level must be an object")
+    tolerance = read_json_object(tolerance, "tolerance")
     for wrapper in ("coefficients", "groups"):
         if wrapper in tolerance and isinstance(tolerance[wrapper], Mapping):
             tolerance = tolerance[wrapper]

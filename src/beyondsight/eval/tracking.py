@@ -45,8 +45,9 @@ import numpy as np
 import numpy.typing as npt
 
 from beyondsight.core.classes import DETECTION_NAMES, TRACKING_NAMES
+from beyondsight.core.io import is_json_real
 from beyondsight.core.types import NDArrayInt
-from beyondsight.eval.inputs import EvalInputError, GroundTruth, PredBoxes, devkit_filter, is_json_real
+from beyondsight.eval.inputs import EvalInputError, GroundTruth, PredBoxes, devkit_filter
 
 TRACKING_SUBSETS: Final[tuple[str, ...]] = ("nuscenes", "all")
 #: overall metrics kept in metrics.json (the devkit's `TrackingMetrics.serialize` keys).
@@ -104,7 +105,7 @@ def scene_timeline(gt_raw: Mapping[str, Any], sample_tokens: Sequence[str]) -> T
         s, t = rec.get("scene"), rec.get("timestamp")
         if not isinstance(s, str):
             raise EvalInputError(f"gt: sample {tok!r}: field 'scene': must be a scene name, got {s!r}")
-        if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t):
+        if not is_json_real(t) or not math.isfinite(t) or not abs(t) < 2**63:
             raise EvalInputError(f"gt: sample {tok!r}: field 'timestamp': must be a number, got {t!r}")
         scene[i] = names.setdefault(s, len(names))
         ts[i] = int(t)

@@ -106,7 +106,8 @@ def load_nuscenes(
         from .validator import validate_tables
 
         try:
-            validate_tables(tables_of(nusc))
+            # the devkit's own records: the checks ignore the fields it adds, so no copy is needed
+            validate_tables({name: getattr(nusc, name) for name in TABLE_NAMES})
         except VersionError as e:
             raise VersionError(f"{folder}: {e}") from None
     return nusc

@@ -12,6 +12,7 @@ import os
 from typing import Any, Final
 
 from ..core.errors import BeyondSightError
+from ..core.io import is_json_real
 
 #: the fields a truth record must have (the simulator writes more).
 FIELDS: Final[tuple[str, ...]] = ("sample_token", "instance_token", "translation", "released", "in_scene")
@@ -29,11 +30,7 @@ def check_truth_records(data: Any, path: str | os.PathLike[str]) -> list[dict]:
         if missing is not None:
             raise BeyondSightError(f"{where}: record #{i}: field {missing!r}: missing")
         t = r["translation"]
-        if not (
-            isinstance(t, list)
-            and len(t) >= 2
-            and all(type(x) in (int, float) and math.isfinite(x) for x in t)
-        ):
+        if not (isinstance(t, list) and len(t) >= 2 and all(is_json_real(x) and math.isfinite(x) for x in t)):
             raise BeyondSightError(
                 f"{where}: record #{i}: field 'translation': must be finite numbers, got {t!r}"
             )

@@ -32,6 +32,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from ..core.io import is_json_real
 from .schema import OPTIONAL_ON_READ, REQUIRED_FIELDS, TABLE_NAMES, VersionError, record_error
 
 Tables = dict[str, list[dict]]
@@ -201,7 +202,8 @@ def _check_references(tables: Tables, index: dict[str, dict[str, int]]) -> None:
 
 
 def _is_real(v: object) -> bool:
-    return (type(v) is int or type(v) is float) or isinstance(v, (np.integer, np.floating))  # not bool
+    """A number (a JSON one, or NumPy's), not a boolean."""
+    return is_json_real(v) or isinstance(v, (np.integer, np.floating))
 
 
 def _int_column(tables: Tables, table: str, field: str, minimum: int | None = None) -> np.ndarray:

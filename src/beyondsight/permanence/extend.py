@@ -49,8 +49,7 @@ from .prior_training import prior_for
 from .scenes import missing_map_expansions, scene_works
 from .stats import format_stats, statistics, truth_report
 
-SUFFIX = PERMANENCE_SUFFIX
-__all__ = ["SUFFIX", "ExtensionError", "extend", "format_stats", "statistics"]
+__all__ = ["ExtensionError", "extend", "format_stats", "statistics"]
 
 
 class ExtensionError(BeyondSightError):
@@ -70,11 +69,12 @@ def extend(
 
     say = log or (lambda *_: None)
     dataroot = Path(dataroot)
-    if version.endswith(SUFFIX):
+    out_version = version + PERMANENCE_SUFFIX
+    if version.endswith(PERMANENCE_SUFFIX):
         raise ExtensionError(f"{version} is already a permanence version")
-    if (dataroot / (version + SUFFIX)).is_symlink():
+    if (dataroot / out_version).is_symlink():
         raise ExtensionError(
-            f"{dataroot / (version + SUFFIX)} is a symbolic link: give the data root it points into"
+            f"{dataroot / (out_version)} is a symbolic link: give the data root it points into"
         )
     t_start = time.perf_counter()
     nusc = load_nuscenes(dataroot, version, check=False)
@@ -143,7 +143,7 @@ def extend(
     splits_file = dataroot / version / "splits.json"
     if splits_file.exists():  # the simulator's splits travel with the data (real nuScenes: the devkit's)
         extra["splits.json"] = json.loads(splits_file.read_text())
-    out = write_version(dataroot, version + SUFFIX, tables, extra=extra, overwrite=True)
+    out = write_version(dataroot, out_version, tables, extra=extra, overwrite=True)
     return out
 
 

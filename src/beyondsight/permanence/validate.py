@@ -37,9 +37,9 @@ from ..core.classes import LABEL_GROUP, TOLERANCE_GROUP
 from ..core.errors import BeyondSightError
 from ..core.geometry import NDArrayFloat, bev_iou, quaternion_to_yaw
 from ..nuscenes.reader import load_nuscenes, load_splits, load_tracks
+from ..nuscenes.schema import PERMANENCE_SUFFIX
 from ..nuscenes.sim_truth import read_sim_truth
 from . import forecast as F
-from .extend import SUFFIX
 from .fill import extrapolate_gaps, heading_from_motion, interpolate_gaps, stack_states
 from .gaps import STATIONARY_SPEED, backward_states, forward_states
 from .prior_training import prior_for
@@ -282,7 +282,7 @@ def generated_labels(
     dataroot: str | os.PathLike[str], version: str, truth: bool = True
 ) -> dict[str, np.ndarray]:
     """Strata (and, with the simulator's truth, errors) of every added label of ``VERSION-permanence``."""
-    perm = version + SUFFIX
+    perm = version + PERMANENCE_SUFFIX
     if not (Path(dataroot) / perm).exists():
         raise BeyondSightError(f"no {perm} under {dataroot}: run `beyondsight extend` first")
     nusc = load_nuscenes(dataroot, perm)

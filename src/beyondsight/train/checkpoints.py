@@ -14,6 +14,7 @@ from torch import nn
 
 from ..core.ablations import ABLATIONS
 from ..core.errors import BeyondSightError
+from ..core.io import write_json_atomic
 from ..model.beyondsight import build_model
 
 
@@ -39,6 +40,7 @@ def model_overrides(overrides: dict) -> dict:
 
 
 def save_atomic(path: Path, payload: dict) -> None:
+    """``torch.save`` through a temp file and a rename: a crash never leaves half a checkpoint."""
     tmp = path.with_name(f".{path.name}.tmp")
     torch.save(payload, tmp)
     os.replace(tmp, path)
@@ -123,7 +125,5 @@ def export_checkpoint(src: str | os.PathLike[str], dst: str | os.PathLike[str], 
     dst = Path(dst)
     dst.parent.mkdir(parents=True, exist_ok=True)
     save_atomic(dst, slim)
-    tmp = dst.with_name(".meta.json.tmp")
-    tmp.write_text(json.dumps(meta, indent=1))
-    os.replace(tmp, dst.with_name("meta.json"))
+    write_json_atomic(dst.with_name("meta.json"), meta, indent=1)
     return dst

@@ -16,7 +16,6 @@ is wrapped in DistributedDataParallel.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import random
@@ -30,6 +29,7 @@ from torch import nn
 
 from ..core.ablations import ABLATIONS
 from ..core.errors import BeyondSightError
+from ..core.io import write_json_atomic, write_text_atomic
 from ..model.anchors import kmeans_anchors, kmeans_trajectories
 from ..model.beyondsight import build_model
 from ..model.instance_bank import with_assignment
@@ -175,17 +175,16 @@ def write_train_log(history: list[dict], path: Path) -> Path:
     """The loss history as CSV, one row per step (atomic: temp file + rename); the columns are the
     fixed ones and then every loss term in order of first appearance."""
     import csv
+    import io
 
     extra: dict[str, None] = {}
     for rec in history:
         extra.update(dict.fromkeys(k for k in rec if k not in LOG_FIELDS))
-    tmp = path.with_name(f".{path.name}.tmp")
-    with tmp.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=[*LOG_FIELDS, *extra], restval="")
-        w.writeheader()
-        w.writerows(history)
-    os.replace(tmp, path)
-    return path
+    text = io.StringIO(newline="")
+    w = csv.DictWriter(text, fieldnames=[*LOG_FIELDS, *extra], restval="")
+    w.writeheader()
+    w.writerows(history)
+    return write_text_atomic(path, text.getvalue())
 
 
 def _tensorboard(work: Path):
@@ -219,7 +218,8 @@ def train(
         raise BeyondSightError(f"unknown ablation {cfg.ablation!r} (choose from {', '.join(ABLATIONS)})")
     _check_schedule(cfg)
     switches = ABLATIONS[cfg.ablation]
-    model_config(cfg.preset, **(switches | model_overrides(cfg.model_overrides)))  # bad names fail here
+    model_kwargs = switches | model_overrides(cfg.model_overrides)
+    model_config(cfg.preset, **model_kwargs)  # bad names and types fail here, before any work
     if cfg.pretrained and not Path(cfg.pretrained).is_file():
         raise BeyondSightError(f"--pretrained {cfg.pretrained}: no such file")
     local_rank = int(os.environ.get("LOCAL_RANK", 0))
@@ -237,7 +237,7 @@ def train(
     torch.manual_seed(cfg.seed)  # the same initial weights and anchors on every rank
     random.seed(cfg.seed)
 
-    model = build_model(cfg.preset, **(switches | model_overrides(cfg.model_overrides)))
+    model = build_model(cfg.preset, **model_kwargs)
     aware = switches["temporal_prior"] or switches["posterior_fusion"]
     ds = SceneDataset(dataroot, version, cfg.split, model.cfg.point_cloud_range, observability_aware=aware,
                       image_size=camera_input_size(model.cfg))  # fmt: skip
@@ -269,10 +269,9 @@ def train(
     )
     torch.manual_seed(cfg.seed + 1_000 * rank)  # per-rank randomness from here on
     if rank == 0:
-        (work / "train_config.json").write_text(
-            json.dumps(asdict(cfg) | {"dataroot": str(dataroot), "version": version, "world_size": world},
-                       indent=1)
-        )  # fmt: skip
+        write_json_atomic(work / "train_config.json",
+                          asdict(cfg) | {"dataroot": str(dataroot), "version": version, "world_size": world},
+                          indent=1)  # fmt: skip
 
     mine = split_scenes(lengths, world)[rank]
     local_lengths = [lengths[i] for i in mine]
