@@ -26,11 +26,12 @@ from typing import Any
 import numpy as np
 
 from beyondsight.eval.detection import evaluate_subsets, subset_specs
-from beyondsight.eval.inputs import load_gt, load_results
-from beyondsight.eval.motion import evaluate_motion
+from beyondsight.eval.inputs import load_inputs
+from beyondsight.eval.motion import MOTION_SUBSETS, evaluate_motion
 from beyondsight.eval.occlusion import evaluate_occlusion
 from beyondsight.eval.planning import evaluate_planning
-from beyondsight.eval.tracking import evaluate_tracking, prediction_track_ids, scene_timeline
+from beyondsight.eval.tolerance_apply import gt_tolerance
+from beyondsight.eval.tracking import evaluate_tracking
 
 CLASSES = ("car", "car", "car", "truck", "pedestrian", "pedestrian", "bicycle", "barrier")
 
@@ -130,27 +131,26 @@ def main() -> None:
     args = ap.parse_args()
     gt_raw, res_raw = make_case(args.scenes)
     rows: list[tuple[str, float, str]] = []
-    (g, p), t = _timed(lambda: (lambda g: (g, load_results(res_raw, g)))(load_gt(gt_raw)))
-    rows.append(("load + validate", t, ""))
-    _, t = _timed(lambda: evaluate_subsets(g, p, subset_specs(g)))
-    rows.append(("detection (4 subsets)", t, ""))
-    _, t = _timed(lambda: evaluate_occlusion(g, p, res_raw))
+    inputs, t = _timed(lambda: load_inputs(gt_raw, res_raw, "high-occlusion"))
+    g, p = inputs.gt, inputs.preds
+    rows.append(("load + validate", t, "every field, optional ones included"))
+    box_tol = gt_tolerance(g.boxes)
+    specs, t = _timed(lambda: subset_specs(g, box_tol))
+    _, t2 = _timed(lambda: evaluate_subsets(g, p, specs))
+    rows.append(("detection (4 subsets)", t + t2, ""))
+    _, t = _timed(lambda: evaluate_occlusion(g, p, box_tol))
     rows.append(("occlusion (3 buckets)", t, ""))
-    _, t = _timed(lambda: evaluate_motion(g, p, gt_raw, res_raw))
+    _, t = _timed(lambda: evaluate_motion(g, p, specs={s: specs[s] for s in MOTION_SUBSETS}))
     rows.append(("motion (3 subsets)", t, ""))
-    timeline = scene_timeline(gt_raw, g.sample_tokens)
-    _, t = _timed(lambda: evaluate_planning(g, gt_raw, res_raw, timeline, ("all", "high-occlusion")))
+    assert inputs.plans is not None
+    _, t = _timed(lambda: evaluate_planning(g, inputs.plans, ("all", "high-occlusion")))
     rows.append(("planning (all + high-occlusion)", t, ""))
+    _, t = _timed(lambda: evaluate_tracking(g, p))
+    rows.append(("tracking (fast engine, 2 subsets)", t, ""))
     k = min(args.tracking_scenes, args.scenes)
-    small_gt, small_res = make_case(k)
-    gs = load_gt(small_gt)
-    ps = load_results(small_res, gs)
-    _, t = _timed(
-        lambda: evaluate_tracking(
-            gs, ps, scene_timeline(small_gt, gs.sample_tokens), prediction_track_ids(small_res)
-        )
-    )
-    rows.append(("tracking (devkit, 2 subsets)", t * args.scenes / k, f"scaled from {k} scenes"))
+    small = load_inputs(*make_case(k))
+    _, t = _timed(lambda: evaluate_tracking(small.gt, small.preds, engine="devkit"))
+    rows.append(("tracking (devkit engine, 2 subsets)", t * args.scenes / k, f"scaled from {k} scenes"))
 
     n_s, n_g, n_p = len(g.sample_tokens), len(g.boxes), len(p)
     print(

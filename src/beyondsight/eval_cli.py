@@ -42,6 +42,7 @@ def _run_evaluate(args: argparse.Namespace) -> None:
         progress=progress,
         ignore_rule=args.ignore_rule,
         tracking_progress=True,
+        tracking_engine=args.tracking_engine,
     )
     print(format_tables(metrics), end="")
     out = write_json_atomic(args.out, metrics)
@@ -70,6 +71,12 @@ def add_eval_commands(subparsers: argparse._SubParsersAction) -> None:
         default=DEFAULT_IGNORE_RULE,
         help="'any' (the paper's: a prediction near any ignored box is dropped) or 'one-to-one' "
         "(stricter, earlier releases: each ignored box absorbs one prediction)",
+    )
+    p.add_argument(
+        "--tracking-engine",
+        choices=("fast", "devkit"),
+        default="fast",
+        help="'fast' (arrays, equal to the devkit) or 'devkit' (nuscenes-devkit's TrackingEval itself, ~30x slower)",
     )
     p.add_argument("--out", required=True, help="metrics.json to write")
     p.set_defaults(func=_run_evaluate)

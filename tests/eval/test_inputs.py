@@ -17,15 +17,10 @@ from nuscenes.utils.geometry_utils import points_in_box
 from pyquaternion import Quaternion
 
 from beyondsight.core.constants import PAPER_TOLERANCE
-from beyondsight.eval.inputs import (
-    EvalInputError,
-    devkit_filter,
-    devkit_yaw,
-    in_bike_rack,
-    load_gt,
-    load_results,
-)
-from beyondsight.eval.tolerance_rule import box_tolerance, normalize_tolerance
+from beyondsight.eval.box_geometry import devkit_yaw
+from beyondsight.eval.filters import devkit_filter, in_bike_rack
+from beyondsight.eval.inputs import EvalInputError, load_gt, load_results
+from beyondsight.eval.tolerance_apply import box_tolerance, normalize_tolerance
 
 
 def _gt_box(**kw: Any) -> dict[str, Any]:

@@ -152,7 +152,6 @@ def test_planning_is_skipped_without_plans() -> None:
 def test_constant_velocity_plans_go_on_at_the_odometry_in_the_ego_frame() -> None:
     from beyondsight.eval.inputs import load_gt
     from beyondsight.eval.planning import constant_velocity_plans, evaluate_constant_velocity
-    from beyondsight.eval.tracking import scene_timeline
 
     # heading +y in the world (yaw 90 deg) at 4 m/s; listed out of time order; a second scene's
     # only sample has no previous one and stands still
@@ -165,8 +164,8 @@ def test_constant_velocity_plans_go_on_at_the_odometry_in_the_ego_frame() -> Non
         }  # fmt: skip
     samples["b0"] = dict(samples["a0"], scene="scene-b")
     gt_raw = {"meta": {}, "samples": samples}
-    g = load_gt(gt_raw)
-    plans = constant_velocity_plans(gt_raw, g, scene_timeline(gt_raw, g.sample_tokens))["plans"]
+    g = load_gt(gt_raw, need=("timeline", "ego_futures"))
+    plans = constant_velocity_plans(g)["plans"]
     expected = np.array([[2.0 * k, 0.0] for k in range(1, 7)])
     np.testing.assert_allclose(plans["a1"], expected, atol=1e-9)
     np.testing.assert_allclose(plans["a2"], expected, atol=1e-9)
@@ -174,8 +173,7 @@ def test_constant_velocity_plans_go_on_at_the_odometry_in_the_ego_frame() -> Non
     np.testing.assert_allclose(plans["b0"], np.zeros((6, 2)))
     # the reference is a valid results file for the planning evaluation
     gt = case()
-    g = load_gt(gt)
-    cv = constant_velocity_plans(gt, g, scene_timeline(gt, g.sample_tokens))
+    cv = constant_velocity_plans(load_gt(gt, need=("timeline", "ego_futures")))
     p = evaluate(gt, {"meta": {}, "results": {t: [] for t in gt["samples"]}} | cv, ZERO_TOL)["planning"]
     assert p["all"]["num_samples"] == 1 and p["all"]["L2"]["avg"] > 0  # f0 is a scene start: stands
     assert evaluate_constant_velocity(gt) == p

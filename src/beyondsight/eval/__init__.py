@@ -17,7 +17,7 @@ from beyondsight.eval.inputs import EvalInputError, GroundTruth, PredBoxes, load
 from beyondsight.eval.motion import evaluate_motion
 from beyondsight.eval.occlusion import evaluate_occlusion
 from beyondsight.eval.planning import evaluate_planning
-from beyondsight.eval.tolerance_rule import box_tolerance, normalize_tolerance
+from beyondsight.eval.tolerance_apply import box_tolerance, normalize_tolerance
 from beyondsight.eval.tracking import evaluate_tracking
 
 __all__ = [

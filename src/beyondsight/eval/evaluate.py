@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from beyondsight.core.classes import DETECTION_NAMES
 from beyondsight.eval.detection import (
     DEFAULT_IGNORE_RULE,
     SUBSETS,
@@ -35,24 +36,12 @@ from beyondsight.eval.detection import (
     evaluate_subsets,
     subset_specs,
 )
-from beyondsight.eval.inputs import EvalInputError, load_gt, load_results, read_json_object
-from beyondsight.eval.motion import MOTION_CLASSES, evaluate_motion, gt_futures, has_trajectories
+from beyondsight.eval.inputs import EvalInputError, EvalInputs, PredBoxes, load_inputs
+from beyondsight.eval.motion import MOTION_CLASSES, MOTION_SUBSETS, evaluate_motion
 from beyondsight.eval.occlusion import BUCKETS, evaluate_occlusion
-from beyondsight.eval.planning import (
-    HORIZONS,
-    PLANNING_SUBSETS,
-    evaluate_planning,
-    has_plans,
-    load_ego_future,
-    load_plans,
-)
-from beyondsight.eval.tolerance_rule import normalize_tolerance
-from beyondsight.eval.tracking import (
-    evaluate_tracking,
-    prediction_track_ids,
-    prediction_tracking_scores,
-    scene_timeline,
-)
+from beyondsight.eval.planning import HORIZONS, PLANNING_SUBSETS, evaluate_planning
+from beyondsight.eval.tolerance_apply import gt_tolerance, normalize_tolerance
+from beyondsight.eval.tracking import TRACKING_ENGINES, TRACKING_NAMES, evaluate_tracking
 
 EVAL_SUBSETS: tuple[str, ...] = ("high-occlusion",)
 
@@ -83,69 +72,56 @@ def evaluate(
     progress: Callable[[Iterator[str]], Iterator[str]] | None = None,
     ignore_rule: str = DEFAULT_IGNORE_RULE,
     tracking_progress: bool = False,
+    tracking_engine: str = "fast",
 ) -> dict[str, Any]:
     """metrics.json content from gt.json and results.json (paths or loaded dicts); see the module
     docstring. ``subset``: None or ``"high-occlusion"`` (planning also on those samples).
     ``ignore_rule``: "any" (the paper's, default) or "one-to-one" (stricter, earlier releases);
-    ``tracking_progress``: progress over the devkit's tracking accumulation (minutes on a val split).
+    ``tracking_progress``: progress over the tracking accumulation; ``tracking_engine``: "fast"
+    (`clear_mot`, the default) or "devkit" (the devkit's `TrackingEval`, the reference).
     ``progress``: wraps the iterator of step names (e.g. ``tqdm``); None is silent.
     Bad input raises `EvalInputError` (one line)."""
     if subset is not None and subset not in EVAL_SUBSETS:
         raise EvalInputError(f"unknown subset {subset!r}; known: {', '.join(EVAL_SUBSETS)}")
     check_ignore_rule(ignore_rule)
-    gt_raw = read_json_object(gt, "gt")
-    res_raw = read_json_object(results, "results")
+    if tracking_engine not in TRACKING_ENGINES:
+        raise EvalInputError(
+            f"unknown tracking engine {tracking_engine!r}; known: {', '.join(TRACKING_ENGINES)}"
+        )
     coefficients = normalize_tolerance(tolerance)
-    g = load_gt(gt_raw, None if isinstance(gt, Mapping) else os.fspath(gt))
-    p = load_results(res_raw, g, None if isinstance(results, Mapping) else os.fspath(results))
-    track_ids = prediction_track_ids(res_raw)
-    skipped: dict[str, str] = {}
-    steps = ["detection", "occlusion"]
-    if any(t is not None for t in track_ids):
-        steps.append("tracking")
-    else:
-        skipped["tracking"] = "no predicted box has a tracking_id"
-    if has_trajectories(res_raw):
-        steps.append("motion")
-    else:
-        skipped["motion"] = "no predicted box has trajs"
-    if has_plans(res_raw):
-        steps.append("planning")
-    else:
-        skipped["planning"] = "results have no plans"
-
-    # validate everything the steps will read before computing anything
-    if "tracking" in steps or "planning" in steps:
-        timeline = scene_timeline(gt_raw, g.sample_tokens)
-    if "motion" in steps or ("planning" in steps and subset == "high-occlusion"):
-        gt_futures(gt_raw, g)
-    if "planning" in steps:
-        load_plans(res_raw, g)
-        load_ego_future(gt_raw, g)
-
+    inputs = load_inputs(gt, results, subset)
+    g, p = inputs.gt, inputs.preds
+    box_tol = gt_tolerance(g.boxes, coefficients)
+    specs = subset_specs(g, box_tol, SUBSETS, ignore_rule)
     out: dict[str, Any] = {}
-    it: Iterator[str] = iter(steps)
+    it: Iterator[str] = iter(inputs.steps)
     if progress is not None:
         it = progress(it)
     for step in it:
         if step == "detection":
-            out["detection"] = evaluate_subsets(
-                g, p, subset_specs(g, coefficients, SUBSETS, ignore_rule), ignore_rule
-            )
+            out["detection"] = evaluate_subsets(g, p, specs, ignore_rule)
         elif step == "occlusion":
-            out["occlusion"] = evaluate_occlusion(g, p, res_raw, coefficients, ignore_rule)
+            out["occlusion"] = evaluate_occlusion(g, p, box_tol, ignore_rule)
         elif step == "tracking":
-            out["tracking"] = evaluate_tracking(
-                g, p, timeline, track_ids, prediction_tracking_scores(res_raw, p), progress=tracking_progress
-            )
+            out["tracking"] = evaluate_tracking(g, p, progress=tracking_progress, engine=tracking_engine)
         elif step == "motion":
-            out["motion"] = evaluate_motion(g, p, gt_raw, res_raw, coefficients, ignore_rule=ignore_rule)
+            motion_specs = {s: specs[s] for s in MOTION_SUBSETS}
+            out["motion"] = evaluate_motion(g, p, specs=motion_specs, ignore_rule=ignore_rule)
         elif step == "planning":
-            subs = ("all",) if subset is None else ("all", subset)
-            out["planning"] = evaluate_planning(g, gt_raw, res_raw, timeline, subs)
+            assert inputs.plans is not None
+            out["planning"] = evaluate_planning(
+                g, inputs.plans, ("all",) if subset is None else ("all", subset)
+            )
     ordered = {k: out[k] for k in ("detection", "tracking", "motion", "planning", "occlusion") if k in out}
-    ordered["meta"] = {
-        "skipped": skipped,
+    ordered["meta"] = _meta(inputs, subset, ignore_rule, coefficients)
+    return json_safe(ordered)
+
+
+def _meta(inputs: EvalInputs, subset: str | None, ignore_rule: str, coefficients: Any) -> dict[str, Any]:
+    """What was skipped and why, the rule and tolerance used, and the input sizes."""
+    g, p = inputs.gt, inputs.preds
+    return {
+        "skipped": inputs.skipped,
         "subset": subset,
         "ignore_rule": ignore_rule,
         "tolerance": {k: list(v) for k, v in coefficients.items()},
@@ -153,21 +129,17 @@ def evaluate(
         "num_gt_boxes": len(g.boxes),
         "num_unobservable_gt_boxes": int(np.count_nonzero(~g.boxes.observable)),
         "num_pred_boxes": len(p),
-        "untracked_boxes": _untracked(p, track_ids) if "tracking" in steps else None,
-        "gt_meta": gt_raw.get("meta", {}),
-        "results_meta": res_raw.get("meta", {}),
+        "untracked_boxes": _untracked(p) if "tracking" in inputs.steps else None,
+        "gt_meta": inputs.gt_meta,
+        "results_meta": inputs.results_meta,
     }
-    return json_safe(ordered)
 
 
-def _untracked(p: Any, track_ids: list[str | None]) -> int:
+def _untracked(p: PredBoxes) -> int:
     """Predicted boxes of a tracking class without a ``tracking_id``: left out of the tracking
     metrics, so the number is reported rather than silently dropped."""
-    from beyondsight.core.classes import DETECTION_NAMES
-    from beyondsight.eval.tracking import TRACKING_NAMES
-
     tracking_cls = np.array([n in TRACKING_NAMES for n in DETECTION_NAMES])
-    missing = np.array([t is None for t in track_ids], dtype=bool)
+    missing = np.array([t is None for t in p.tracking_id], dtype=bool)
     return int(np.count_nonzero(missing & tracking_cls[p.detection_class])) if len(missing) else 0
 
 

@@ -41,24 +41,17 @@ minADE = minFDE = MR = 0 and EPA = 1; every false positive lowers EPA by 0.5 / |
 
 from __future__ import annotations
 
-import os
 from collections.abc import Mapping, Sequence
-from typing import Any, Final
+from typing import Final
 
 import numpy as np
 
 from beyondsight.core.classes import CLASS_RANGE, DETECTION_NAMES
 from beyondsight.core.types import NDArrayBool, NDArrayFloat, NDArrayInt
-from beyondsight.eval.detection import (
-    DEFAULT_IGNORE_RULE,
-    MIN_RECALL,
-    SubsetSpec,
-    accumulate,
-    calc_tp,
-    check_ignore_rule,
-    subset_specs,
-)
-from beyondsight.eval.inputs import TRAJ_STEPS, BoxArrays, EvalInputError, GroundTruth, PredBoxes
+from beyondsight.eval.ap import MIN_RECALL, accumulate, calc_tp
+from beyondsight.eval.detection import DEFAULT_IGNORE_RULE, SubsetSpec, check_ignore_rule, subset_specs
+from beyondsight.eval.filters import SCORE_THRESHOLD
+from beyondsight.eval.inputs import TRAJ_STEPS, BoxArrays, BoxFutures, GroundTruth, PredBoxes
 from beyondsight.eval.matching import candidate_pairs, greedy_match
 
 MOTION_SUBSETS: Final[tuple[str, ...]] = ("obs", "unobs", "all")
@@ -67,8 +60,6 @@ MOTION_CLASSES: Final[dict[str, tuple[str, ...]]] = {
     "car": ("car", "truck", "bus", "trailer", "construction_vehicle", "motorcycle", "bicycle"),
     "pedestrian": ("pedestrian",),
 }
-#: predictions below this detection score are dropped (UniAD / SparseDrive).
-SCORE_THRESHOLD: Final[float] = 0.2
 #: centre-distance threshold of the matching (m).
 MATCH_DIST: Final[float] = 2.0
 #: a forecast misses (MR) / hits (EPA) by this final or maximal displacement (m).
@@ -93,63 +84,6 @@ def motion_filter(boxes: BoxArrays) -> NDArrayBool:
     """(N,) boxes of a motion class within its range (see the module docstring)."""
     cls = _MOTION_OF_CLASS[boxes.detection_class]
     return (cls >= 0) & (boxes.ego_dist < _MOTION_RANGE[np.maximum(cls, 0)])
-
-
-def gt_futures(gt_raw: Mapping[str, Any], gt: GroundTruth) -> tuple[NDArrayFloat, NDArrayBool]:
-    """``future`` (N, 12, 2) and its validity (N, 12) of every GT box, in `load_gt` order.
-
-    A step is valid when ``future_mask`` (default: all true) says so and both coordinates are finite
-    (``null`` reads as NaN). A box without ``future`` raises `EvalInputError`.
-    """
-    samples = gt_raw["samples"]
-    n = len(gt.boxes)
-    fut = np.full((n, TRAJ_STEPS, 2), np.nan)
-    mask = np.zeros((n, TRAJ_STEPS), dtype=bool)
-    i = 0
-    for tok in gt.sample_tokens:
-        for j, b in enumerate(samples[tok].get("boxes", [])):
-            where = f"gt: sample {tok!r} box {j}"
-            if "future" not in b:
-                raise EvalInputError(f"{where}: field 'future': missing (needed for motion)")
-            try:
-                f = np.array(b["future"], dtype=np.float64)
-                m = np.array(b.get("future_mask", [True] * TRAJ_STEPS), dtype=bool)
-            except (TypeError, ValueError):
-                raise EvalInputError(f"{where}: field 'future': must be {TRAJ_STEPS} [x, y] pairs") from None
-            if f.shape != (TRAJ_STEPS, 2):
-                raise EvalInputError(
-                    f"{where}: field 'future': must have shape ({TRAJ_STEPS}, 2), got {f.shape}"
-                )
-            if m.shape != (TRAJ_STEPS,):
-                raise EvalInputError(
-                    f"{where}: field 'future_mask': must have shape ({TRAJ_STEPS},), got {m.shape}"
-                )
-            if np.isinf(f).any():
-                raise EvalInputError(f"{where}: field 'future': infinite value")
-            fut[i] = f
-            mask[i] = m & np.isfinite(f).all(axis=1)
-            i += 1
-    return fut, mask
-
-
-def prediction_trajectories(results_raw: Mapping[str, Any], wanted: NDArrayInt) -> list[NDArrayFloat | None]:
-    """``trajs`` (K, 12, 2) of the predicted boxes ``wanted`` (file-order indices), None where absent
-    (shapes are checked by `inputs.load_results`)."""
-    want = set(wanted.tolist())
-    out: dict[int, NDArrayFloat | None] = {}
-    i = 0
-    for boxes in results_raw["results"].values():
-        for b in boxes:
-            if i in want:
-                t = b.get("trajs")
-                out[i] = None if t is None else np.asarray(t, dtype=np.float64)
-            i += 1
-    return [out[int(w)] for w in wanted]
-
-
-def has_trajectories(results_raw: Mapping[str, Any]) -> bool:
-    """Whether any predicted box carries ``trajs``."""
-    return any("trajs" in b for boxes in results_raw["results"].values() for b in boxes)
 
 
 def match_within(
@@ -252,30 +186,31 @@ def _tp_style(
 def evaluate_motion(
     gt: GroundTruth,
     preds: PredBoxes,
-    gt_raw: Mapping[str, Any],
-    results_raw: Mapping[str, Any],
-    tolerance: Mapping[str, Any] | str | os.PathLike[str] | None = None,
+    box_tol: NDArrayFloat | None = None,
     subsets: Sequence[str] = MOTION_SUBSETS,
     specs: Mapping[str, SubsetSpec] | None = None,
     ignore_rule: str = DEFAULT_IGNORE_RULE,
 ) -> dict[str, dict[str, dict[str, float | int]]]:
     """Motion metrics ``{subset: {motion class: {"minADE", "minFDE", "MR", "EPA", "num_gt",
-    "num_tp", "num_fp", "num_hits"}}}`` (see the module docstring). ``specs`` overrides the subsets
-    of docs/design.md §4 (`detection.subset_specs`)."""
+    "num_tp", "num_fp", "num_hits"}}}`` (see the module docstring). ``gt`` needs its `BoxFutures`
+    (`load_gt(..., need=("futures",))`); ``box_tol`` the per-box tolerance
+    (`tolerance_apply.gt_tolerance`, None: the paper's); ``specs`` overrides the subsets of
+    docs/design.md §4 (`detection.subset_specs`)."""
     check_ignore_rule(ignore_rule)
+    futures: BoxFutures = gt.require("futures", "motion")
     if specs is None:
         unknown = [s for s in subsets if s not in MOTION_SUBSETS]
         if unknown:
             raise ValueError(f"unknown motion subset {unknown[0]!r}; known: {', '.join(MOTION_SUBSETS)}")
-        specs = subset_specs(gt, tolerance, subsets, ignore_rule)
+        specs = subset_specs(gt, box_tol, subsets, ignore_rule)
     b = gt.boxes
     n_samples = max(len(gt.sample_tokens), 1)
-    future, valid = gt_futures(gt_raw, gt)
+    future, valid = futures.xy, futures.valid
     g_cls = _MOTION_OF_CLASS[b.detection_class]
     gi = np.flatnonzero(motion_filter(b))
     p_cls = _MOTION_OF_CLASS[preds.detection_class]
     cand = np.flatnonzero(motion_filter(preds) & (preds.score >= SCORE_THRESHOLD))
-    trajs_all = prediction_trajectories(results_raw, cand)
+    trajs_all = preds.trajs[cand]
     with_traj = np.array([t is not None and t.shape[0] > 0 for t in trajs_all], dtype=bool)
     pi = cand[with_traj]
     trajs = [t for t, ok in zip(trajs_all, with_traj, strict=True) if ok]

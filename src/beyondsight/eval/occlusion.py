@@ -34,8 +34,6 @@ model that says what it cannot see; the report shows such rows as "no observabil
 from __future__ import annotations
 
 import dataclasses
-import os
-from collections.abc import Mapping
 from typing import Any, Final
 
 import numpy as np
@@ -43,13 +41,13 @@ import numpy.typing as npt
 
 from beyondsight.core.types import NDArrayFloat, NDArrayInt
 from beyondsight.eval.detection import DEFAULT_IGNORE_RULE, SubsetSpec, evaluate_subsets
-from beyondsight.eval.inputs import EvalInputError, GroundTruth, PredBoxes
-from beyondsight.eval.motion import SCORE_THRESHOLD
-from beyondsight.eval.tolerance_rule import box_tolerance
+from beyondsight.eval.filters import SCORE_THRESHOLD
+from beyondsight.eval.inputs import GroundTruth, PredBoxes
+from beyondsight.eval.tolerance_apply import gt_tolerance
 
 #: bucket name -> (low, high] in seconds since last observation.
 BUCKETS: Final[dict[str, tuple[float, float]]] = {"0-2": (0.0, 2.0), "2-4": (2.0, 4.0), "4-6": (4.0, 6.0)}
-#: maintained predictions: detection score at least `motion.SCORE_THRESHOLD`, observability score below this.
+#: maintained predictions: detection score at least `filters.SCORE_THRESHOLD`, observability score below this.
 OBSERVABILITY_THRESHOLD: Final[float] = 0.5
 
 
@@ -62,20 +60,6 @@ def bucket_of(observable: npt.ArrayLike, unobs_duration: npt.ArrayLike) -> NDArr
     idx = np.searchsorted(highs, t, side="left")  # 0 < t <= 2 -> 0, 2 < t <= 4 -> 1, 4 < t <= 6 -> 2
     inside = ~obs & (t > 0) & (t <= highs[-1])
     return np.where(inside, idx, -1).astype(np.int64)
-
-
-def observability_scores(results_raw: Mapping[str, Any], n: int) -> NDArrayFloat:
-    """(P,) ``observability_score`` of every predicted box in file order, NaN where absent."""
-    out = np.full(n, np.nan)
-    i = 0
-    for boxes in results_raw["results"].values():
-        for b in boxes:
-            if "observability_score" in b:
-                out[i] = float(b["observability_score"])
-            i += 1
-    if i != n:
-        raise EvalInputError("results: the predicted boxes differ from the loaded ones")
-    return out
 
 
 def _select(preds: PredBoxes, keep: npt.NDArray[np.bool_]) -> PredBoxes:
@@ -91,20 +75,18 @@ def _ratio(num: int, den: int) -> float:
 def evaluate_occlusion(
     gt: GroundTruth,
     preds: PredBoxes,
-    results_raw: Mapping[str, Any] | None = None,
-    tolerance: Mapping[str, Any] | str | os.PathLike[str] | None = None,
+    box_tol: NDArrayFloat | None = None,
     ignore_rule: str = DEFAULT_IGNORE_RULE,
 ) -> dict[str, dict[str, Any]]:
     """``{bucket: {"mAP", "NDS", "TPR", "FDR", "num_gt", "num_tp", "num_fp"}}`` (module docstring).
-    ``results_raw`` supplies ``observability_score`` (None: every prediction counts as maintained)."""
+    ``box_tol``: the per-box tolerance (`tolerance_apply.gt_tolerance`, None: the paper's); a
+    prediction's ``observability_score`` is read from ``preds`` (NaN: counts as maintained)."""
     b = gt.boxes
     bucket = bucket_of(b.observable, b.unobs_duration)
-    tol = box_tolerance(b.detection_class, b.unobs_duration, b.last_obs_speed, b.last_obs_accel, tolerance)
+    tol = gt_tolerance(b) if box_tol is None else box_tol
     specs = {name: SubsetSpec(bucket == i, bucket != i, tol) for i, name in enumerate(BUCKETS)}
     det = evaluate_subsets(gt, preds, specs, ignore_rule)
-    obs_score = (
-        np.full(len(preds), np.nan) if results_raw is None else observability_scores(results_raw, len(preds))
-    )
+    obs_score = preds.observability_score
     maintained = (preds.score >= SCORE_THRESHOLD) & ~(obs_score >= OBSERVABILITY_THRESHOLD)
     counts = evaluate_subsets(gt, _select(preds, maintained), specs, ignore_rule)
     out: dict[str, dict[str, Any]] = {}

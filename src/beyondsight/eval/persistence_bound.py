@@ -30,11 +30,11 @@ from typing import Any, Literal
 import numpy as np
 
 from beyondsight.core.constants import DEFAULT_IGNORE_RULE
+from beyondsight.eval.filters import devkit_filter
 from beyondsight.eval.inputs import (
     EvalInputError,
     GroundTruth,
     PredBoxes,
-    devkit_filter,
     load_gt,
     load_results,
     read_json_object,

@@ -47,14 +47,12 @@ import shapely
 
 from beyondsight.core.classes import DETECTION_NAMES, TOLERANCE_GROUP
 from beyondsight.core.constants import EGO_HEIGHT, EGO_LENGTH, EGO_WIDTH, KEYFRAME_INTERVAL_S
-from beyondsight.core.geometry import box_corners_bev, quaternion_to_yaw
+from beyondsight.core.geometry import box_corners_bev
 from beyondsight.core.types import NDArrayBool, NDArrayFloat, NDArrayInt
-from beyondsight.eval.inputs import EvalInputError, GroundTruth, load_gt
-from beyondsight.eval.motion import gt_futures
-from beyondsight.eval.tracking import Timeline, scene_timeline
+from beyondsight.eval.inputs import BoxFutures, EgoFutures, GroundTruth, load_gt
+from beyondsight.eval.optional_inputs import PLAN_STEPS, load_plans
+from beyondsight.eval.timeline import Timeline
 
-#: planning horizon: 6 steps of 0.5 s.
-PLAN_STEPS: Final[int] = 6
 #: reported horizons (s) and their step counts.
 HORIZONS: Final[dict[str, int]] = {"1s": 2, "2s": 4, "3s": 6}
 #: ego box centre offset along the heading (m), SparseDrive.
@@ -68,69 +66,6 @@ OCCLUSION_HORIZON_S: Final[float] = 4.0
 DYNAMIC_SPEED: Final[float] = 0.5
 
 _STATIC_CLASS = np.array([TOLERANCE_GROUP[n] == "static" for n in DETECTION_NAMES])
-
-
-def has_plans(results_raw: Mapping[str, Any]) -> bool:
-    """Whether results.json carries a top-level ``plans``."""
-    return "plans" in results_raw
-
-
-def _xy_steps(value: Any, where: str, field: str) -> NDArrayFloat:
-    try:
-        arr = np.array([[np.nan if x is None else x for x in p] for p in value], dtype=np.float64)
-    except (TypeError, ValueError):
-        raise EvalInputError(f"{where}: field {field!r}: must be {PLAN_STEPS} [x, y] pairs") from None
-    if arr.shape != (PLAN_STEPS, 2):
-        raise EvalInputError(f"{where}: field {field!r}: must have shape ({PLAN_STEPS}, 2), got {arr.shape}")
-    return arr
-
-
-def load_plans(results_raw: Mapping[str, Any], gt: GroundTruth) -> NDArrayFloat:
-    """(S, 6, 2) plans in the order of ``gt.sample_tokens``; `EvalInputError` for a missing sample,
-    a wrong shape or a non-finite value."""
-    plans = results_raw["plans"]
-    if not isinstance(plans, Mapping):
-        raise EvalInputError("results: field 'plans': must be an object keyed by sample token")
-    out = np.zeros((len(gt.sample_tokens), PLAN_STEPS, 2))
-    for s, tok in enumerate(gt.sample_tokens):
-        if tok not in plans:
-            raise EvalInputError(f"results: sample {tok!r}: field 'plans': missing")
-        out[s] = _xy_steps(plans[tok], f"results: sample {tok!r}", "plans")
-        if not np.isfinite(out[s]).all():
-            raise EvalInputError(f"results: sample {tok!r}: field 'plans': NaN or infinite value")
-    extra = [t for t in plans if t not in gt.sample_index]
-    if extra:
-        raise EvalInputError(f"results: sample {extra[0]!r}: field 'plans': not a sample of the ground truth")
-    return out
-
-
-def load_ego_future(
-    gt_raw: Mapping[str, Any], gt: GroundTruth
-) -> tuple[NDArrayFloat, NDArrayBool, NDArrayFloat]:
-    """``ego_future`` (S, 6, 2), its validity (S, 6) (``ego_future_mask`` and finite), and the ego
-    yaw (S,) from ``ego_rotation``."""
-    samples = gt_raw["samples"]
-    n = len(gt.sample_tokens)
-    fut = np.zeros((n, PLAN_STEPS, 2))
-    mask = np.zeros((n, PLAN_STEPS), dtype=bool)
-    rot = np.zeros((n, 4))
-    for s, tok in enumerate(gt.sample_tokens):
-        rec = samples[tok]
-        where = f"gt: sample {tok!r}"
-        if "ego_future" not in rec:
-            raise EvalInputError(f"{where}: field 'ego_future': missing (needed for planning)")
-        fut[s] = _xy_steps(rec["ego_future"], where, "ego_future")
-        m = np.array(rec.get("ego_future_mask", [True] * PLAN_STEPS), dtype=bool)
-        if m.shape != (PLAN_STEPS,):
-            raise EvalInputError(f"{where}: field 'ego_future_mask': must have shape ({PLAN_STEPS},)")
-        mask[s] = m & np.isfinite(fut[s]).all(axis=1)
-        try:
-            rot[s] = np.asarray(rec["ego_rotation"], dtype=np.float64)
-        except (KeyError, TypeError, ValueError):
-            raise EvalInputError(f"{where}: field 'ego_rotation': must be 4 numbers [w, x, y, z]") from None
-        if not np.isfinite(rot[s]).all() or not (rot[s] @ rot[s] > 0):
-            raise EvalInputError(f"{where}: field 'ego_rotation': not a rotation: {rot[s].tolist()}")
-    return fut, mask, quaternion_to_yaw(rot)
 
 
 def ego_boxes(traj: NDArrayFloat) -> NDArrayFloat:
@@ -210,8 +145,11 @@ def collisions(
     return coll_obs, coll_all
 
 
-def high_occlusion_samples(gt: GroundTruth, gt_raw: Mapping[str, Any], timeline: Timeline) -> NDArrayBool:
-    """(S,) samples of the high-occlusion subset (see the module docstring)."""
+def high_occlusion_samples(gt: GroundTruth) -> NDArrayBool:
+    """(S,) samples of the high-occlusion subset (see the module docstring); ``gt`` needs its
+    `Timeline` and `BoxFutures`."""
+    timeline: Timeline = gt.require("timeline", "the high-occlusion subset")
+    futures: BoxFutures = gt.require("futures", "the high-occlusion subset")
     b = gt.boxes
     speed = np.hypot(b.velocity[:, 0], b.velocity[:, 1])
     speed = np.where(np.isfinite(speed), speed, np.abs(b.last_obs_speed))
@@ -219,7 +157,7 @@ def high_occlusion_samples(gt: GroundTruth, gt_raw: Mapping[str, Any], timeline:
     out = np.zeros(len(gt.sample_tokens), dtype=bool)
     if cand.size == 0:
         return out
-    future, valid = gt_futures(gt_raw, gt)
+    future, valid = futures.xy, futures.valid
     s = b.sample[cand]
     near = np.zeros(len(cand), dtype=bool)
     for k in range(round(OCCLUSION_HORIZON_S / KEYFRAME_INTERVAL_S) + 1):
@@ -243,26 +181,24 @@ def _cumulative(per_step: NDArrayFloat) -> dict[str, float]:
 
 
 def evaluate_planning(
-    gt: GroundTruth,
-    gt_raw: Mapping[str, Any],
-    results_raw: Mapping[str, Any],
-    timeline: Timeline,
-    subsets: tuple[str, ...] = ("all",),
+    gt: GroundTruth, plans: NDArrayFloat, subsets: tuple[str, ...] = ("all",)
 ) -> dict[str, dict[str, Any]]:
     """Planning metrics ``{subset: {"num_samples", "L2": {"1s", "2s", "3s", "avg"} (m),
-    "collision_obs": {...}, "collision_all": {...}} (fractions of samples)}``; subsets from
-    `PLANNING_SUBSETS`."""
+    "collision_obs": {...}, "collision_all": {...}} (fractions of samples)}`` of ``plans`` (S, 6, 2)
+    in ``gt.sample_tokens`` order; subsets from `PLANNING_SUBSETS`. ``gt`` needs its `Timeline` and
+    `EgoFutures` (and `BoxFutures` for the high-occlusion subset)."""
     unknown = [s for s in subsets if s not in PLANNING_SUBSETS]
     if unknown:
         raise ValueError(f"unknown planning subset {unknown[0]!r}; known: {', '.join(PLANNING_SUBSETS)}")
-    plans = load_plans(results_raw, gt)
-    fut, mask, ego_yaw = load_ego_future(gt_raw, gt)
+    timeline: Timeline = gt.require("timeline", "planning")
+    ego: EgoFutures = gt.require("ego_futures", "planning")
+    fut, mask, ego_yaw = ego.xy, ego.valid, ego.yaw
     complete = mask.all(axis=1)
     for k in range(1, PLAN_STEPS + 1):
         complete &= timeline.later(k) >= 0
     out: dict[str, dict[str, Any]] = {}
     for name in subsets:
-        sel = complete if name == "all" else complete & high_occlusion_samples(gt, gt_raw, timeline)
+        sel = complete if name == "all" else complete & high_occlusion_samples(gt)
         idx = np.flatnonzero(sel)
         if len(idx) == 0:
             nan = {h: np.nan for h in (*HORIZONS, "avg")}
@@ -280,15 +216,17 @@ def evaluate_planning(
     return out
 
 
-def constant_velocity_plans(gt_raw: Mapping[str, Any], gt: GroundTruth, timeline: Timeline) -> dict[str, Any]:
+def constant_velocity_plans(gt: GroundTruth) -> dict[str, Any]:
     """A reference planner that needs no model: results ``{"plans": {token: 6 x [x, y]}}`` that go on
     at the ego's velocity over the last frame (its odometry: ``ego_translation`` of the previous sample
-    of the scene, in the current ego frame), standing still on a scene's first sample.
+    of the scene, in the current ego frame), standing still on a scene's first sample. ``gt`` needs
+    its `Timeline` and `EgoFutures` (for the ego yaw).
 
     It is the "ego status alone" check of open-loop planning (Zhai et al., "AD-MLP", 2023; Li et al.,
     "Is Ego Status All You Need", CVPR 2024): a learned planner should beat it."""
+    timeline: Timeline = gt.require("timeline", "constant_velocity_plans")
+    yaw = gt.require("ego_futures", "constant_velocity_plans").yaw
     pos = gt.ego_translation[:, :2]
-    _, _, yaw = load_ego_future(gt_raw, gt)
     nxt = timeline.later(1)
     prev = np.full(len(nxt), -1)
     prev[nxt[nxt >= 0]] = np.flatnonzero(nxt >= 0)
@@ -304,6 +242,6 @@ def constant_velocity_plans(gt_raw: Mapping[str, Any], gt: GroundTruth, timeline
 
 def evaluate_constant_velocity(gt_raw: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
     """`evaluate_planning` (subset "all") of `constant_velocity_plans` on a loaded gt.json."""
-    gt = load_gt(gt_raw)
-    timeline = scene_timeline(gt_raw, gt.sample_tokens)
-    return evaluate_planning(gt, gt_raw, constant_velocity_plans(gt_raw, gt, timeline), timeline)
+    gt = load_gt(gt_raw, need=("timeline", "ego_futures"))
+    plans = load_plans(constant_velocity_plans(gt)["plans"], gt.sample_tokens)
+    return evaluate_planning(gt, plans)

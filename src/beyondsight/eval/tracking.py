@@ -1,15 +1,18 @@
-"""Tracking metrics (AMOTA, AMOTP, recall, IDS, ...) with nuscenes-devkit's `TrackingEvaluation`.
+"""Tracking metrics (AMOTA, AMOTP, recall, IDS, ...): nuscenes-devkit's `TrackingEvaluation`, on arrays.
 
 The metric is nuscenes-devkit 1.2.0's tracking evaluation with its ``tracking_nips_2019`` config
-(Caesar et al., "nuScenes", CVPR 2020; AMOTA/AMOTP from Weng et al., "AB3DMOT", 2020), computed by
-the devkit's own `TrackingEval.evaluate` (per class `TrackingEvaluation.accumulate`, py-motmetrics
-CLEAR-MOT matching at 2 m centre distance, 40 recall thresholds from 0.1 to 1). Only the loading is
-ours, because it needs no NuScenes database: the devkit's `create_tracks` is redone here from gt.json
-(``scene`` and ``timestamp`` of every sample):
+(Caesar et al., "nuScenes", CVPR 2020; AMOTA/AMOTP from Weng et al., "AB3DMOT", 2020): per class
+`TrackingEvaluation.accumulate`, py-motmetrics CLEAR-MOT matching at 2 m centre distance, 40 recall
+thresholds from 0.1 to 1, then `TrackingEval.evaluate`'s summary. By default (``engine="fast"``) it
+is computed by `clear_mot`, the devkit's and motmetrics' computation re-done on NumPy arrays (same
+numbers, checked against the devkit to 1e-9 by `tests/eval/test_clear_mot.py`); ``engine="devkit"``
+runs the devkit's own `TrackingEval.evaluate` on `TrackingBox` tracks, the reference. The loading
+is ours either way, because it needs no NuScenes database: the devkit's `create_tracks` is redone
+here from gt.json (``scene`` and ``timestamp`` of every sample):
 
 1. Boxes: GT boxes and predictions of the 7 tracking classes (bicycle, bus, car, motorcycle,
    pedestrian, trailer, truck; ``tracking_name = detection_name``), after the devkit's range and
-   bike-rack filters (`inputs.devkit_filter`). GT ``tracking_id`` = ``instance_token``; predicted
+   bike-rack filters (`filters.devkit_filter`). GT ``tracking_id`` = ``instance_token``; predicted
    ``tracking_id`` = the box's ``tracking_id`` (as a string; predictions without one take no part),
    ``tracking_score`` = ``tracking_score`` if given, else ``detection_score``.
 2. Tracks per scene and timestamp, every timestamp of the scene present (possibly empty).
@@ -27,27 +30,30 @@ GT. Overall AMOTA / AMOTP / recall / MOTA / ... are nanmeans over the classes; T
 MT, ML are sums, each read at the threshold of the class's best MOTA. NaN is serialised as null.
 
 Predictions are not filtered by score here (SparseDrive submits its boxes with score >= 0.2; the
-results file should hold what is to be evaluated). Cost: the devkit's py-motmetrics accumulation
-dominates, 1.5 to 4 s per scene of 40 keyframes x 40 actors per subset on one core
-(`benchmarks/bench_eval.py`; a nuScenes-val sized split of 150 scenes: 7 to 20 min for both
-subsets); nothing of it is ours to vectorize.
+results file should hold what is to be evaluated). Cost (`benchmarks/bench_tracking.py`, one core
+of a shared 2-core x86_64): both subsets of the demo's 10 scenes x 40 keyframes (18,045 GT boxes,
+40,000 predictions) take 3.5 s with the fast engine, about half of it the per-frame matching loop
+and half the per-frame distance matrices, against 105 s with the devkit engine (30x), where
+py-motmetrics' pandas event tables, scikit-learn's argument checks and the `TrackingBox` tracks
+(4.5 s alone, 0.14 s on arrays) dominate.
 """
 
 from __future__ import annotations
 
-import math
 from collections import defaultdict
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from typing import Any, Final
 
 import numpy as np
 import numpy.typing as npt
 
 from beyondsight.core.classes import DETECTION_NAMES, TRACKING_NAMES
-from beyondsight.core.io import is_json_real
 from beyondsight.core.types import NDArrayInt
-from beyondsight.eval.inputs import EvalInputError, GroundTruth, PredBoxes, devkit_filter
+from beyondsight.eval.clear_mot import evaluate_tracks
+from beyondsight.eval.filters import devkit_filter
+from beyondsight.eval.inputs import EvalInputError, GroundTruth, PredBoxes
+from beyondsight.eval.timeline import Timeline
+from beyondsight.eval.track_arrays import Tracks, make_tracks
 
 TRACKING_SUBSETS: Final[tuple[str, ...]] = ("nuscenes", "all")
 #: overall metrics kept in metrics.json (the devkit's `TrackingMetrics.serialize` keys).
@@ -70,90 +76,14 @@ TRACKING_METRICS: Final[tuple[str, ...]] = (
     "tid",
     "lgd",
 )
-
-
-@dataclass(frozen=True)
-class Timeline:
-    """Samples of gt.json in time: scene (S,) index into ``scene_names``, timestamp (S,) us, frame
-    (S,) position within the scene in time order, and ``by_scene`` the sample indices of each scene
-    in time order."""
-
-    scene: NDArrayInt
-    scene_names: tuple[str, ...]
-    timestamp: NDArrayInt
-    frame: NDArrayInt
-    by_scene: tuple[NDArrayInt, ...]
-
-    def later(self, k: int) -> NDArrayInt:
-        """(S,) index of the sample ``k`` frames later in the same scene, -1 where the scene ends."""
-        out = np.full(len(self.scene), -1, dtype=np.int64)
-        for idx in self.by_scene:
-            if k < len(idx):
-                out[idx[: len(idx) - k]] = idx[k:]
-        return out
-
-
-def scene_timeline(gt_raw: Mapping[str, Any], sample_tokens: Sequence[str]) -> Timeline:
-    """The `Timeline` of gt.json's samples (``scene`` and ``timestamp`` of each; `EvalInputError`
-    naming the sample when one is missing or malformed)."""
-    samples = gt_raw["samples"]
-    names: dict[str, int] = {}
-    scene = np.zeros(len(sample_tokens), dtype=np.int64)
-    ts = np.zeros(len(sample_tokens), dtype=np.int64)
-    for i, tok in enumerate(sample_tokens):
-        rec = samples[tok]
-        s, t = rec.get("scene"), rec.get("timestamp")
-        if not isinstance(s, str):
-            raise EvalInputError(f"gt: sample {tok!r}: field 'scene': must be a scene name, got {s!r}")
-        if not is_json_real(t) or not math.isfinite(t) or not abs(t) < 2**63:
-            raise EvalInputError(f"gt: sample {tok!r}: field 'timestamp': must be a number, got {t!r}")
-        scene[i] = names.setdefault(s, len(names))
-        ts[i] = int(t)
-    order = np.lexsort((ts, scene))
-    frame = np.zeros(len(scene), dtype=np.int64)
-    by_scene = []
-    for c in range(len(names)):
-        idx = order[scene[order] == c]
-        frame[idx] = np.arange(len(idx))
-        by_scene.append(idx)
-    return Timeline(scene, tuple(names), ts, frame, tuple(by_scene))
-
-
-def prediction_track_ids(results_raw: Mapping[str, Any]) -> list[str | None]:
-    """``tracking_id`` of every predicted box in file order (the order of `load_results`), None where
-    absent; ids are strings (an integer id ``3`` becomes ``"3"``)."""
-    out: list[str | None] = []
-    for tok, boxes in results_raw["results"].items():
-        for i, b in enumerate(boxes):
-            t = b.get("tracking_id")
-            if t is None:
-                out.append(None)
-            elif isinstance(t, bool) or not isinstance(t, (str, int)):
-                raise EvalInputError(
-                    f"results: sample {tok!r} box {i}: field 'tracking_id': "
-                    f"must be a string or integer, got {t!r}"
-                )
-            else:
-                out.append(str(t))
-    return out
-
-
-def prediction_tracking_scores(results_raw: Mapping[str, Any], preds: PredBoxes) -> npt.NDArray[np.float64]:
-    """``tracking_score`` where given, else ``detection_score``, in file order."""
-    score = preds.score.copy()
-    i = 0
-    for tok, boxes in results_raw["results"].items():
-        for j, b in enumerate(boxes):
-            if "tracking_score" in b:
-                x = b["tracking_score"]
-                if not is_json_real(x) or not math.isfinite(x):
-                    raise EvalInputError(
-                        f"results: sample {tok!r} box {j}: field 'tracking_score': "
-                        f"must be a finite number, got {x!r}"
-                    )
-                score[i] = float(x)
-            i += 1
-    return score
+#: `evaluate_tracking` engines: the array re-implementation (default) and the devkit itself.
+TRACKING_ENGINES: Final[tuple[str, ...]] = ("fast", "devkit")
+#: the devkit's tracking classes (sorted, as its config orders them) and each detection class's
+#: index among them (-1: not a tracking class).
+_CLASS_NAMES: Final[tuple[str, ...]] = tuple(sorted(TRACKING_NAMES))
+_TRACKING_LABEL: Final[NDArrayInt] = np.array(
+    [_CLASS_NAMES.index(n) if n in _CLASS_NAMES else -1 for n in DETECTION_NAMES], dtype=np.int64
+)
 
 
 def _devkit_config() -> Any:
@@ -284,30 +214,71 @@ def _evaluate_counted(ev: Any, devkit_evaluate: Any, progress: Any) -> Any:
     return metrics
 
 
+def _frames(timeline: Timeline) -> tuple[NDArrayInt, NDArrayInt, NDArrayInt]:
+    """The devkit's frames: per scene (in `Timeline.scene_names` order) its distinct timestamps in
+    time order. Returns (scene start (C+1,), timestamp (F,), frame of each sample (S,))."""
+    keys, inv = np.unique(np.stack([timeline.scene, timeline.timestamp]), axis=1, return_inverse=True)
+    start = np.searchsorted(keys[0], np.arange(len(timeline.scene_names) + 1))
+    return start, keys[1], inv.reshape(-1)
+
+
+def _array_tracks(
+    frames: tuple[NDArrayInt, NDArrayInt, NDArrayInt],
+    boxes: Any,
+    keep: NDArrayInt,
+    ids: Sequence[str],
+    scores: npt.NDArray[np.float64] | None,
+) -> Tracks:
+    """`_tracks` on arrays (`track_arrays.make_tracks`): the same boxes, order, scores and
+    interpolation, without `TrackingBox` objects."""
+    start, timestamp, frame_of_sample = frames
+    _, track = np.unique(np.asarray(ids, dtype=object).astype(str), return_inverse=True)
+    return make_tracks(
+        start,
+        timestamp,
+        frame_of_sample[boxes.sample[keep]],
+        boxes.translation[keep][:, :2],
+        _TRACKING_LABEL[boxes.detection_class[keep]],
+        track.reshape(-1),
+        scores,
+    )
+
+
+def _fast_summary(gt: Tracks, pred: Tracks, progress: Any) -> dict[str, Any]:
+    """`run_devkit_tracking`'s result from array tracks, by `clear_mot`."""
+    summary = evaluate_tracks(gt, pred, _CLASS_NAMES, progress)
+    out = {m: summary[m] for m in TRACKING_METRICS}
+    out["label_metrics"] = summary["label_metrics"]
+    return out
+
+
 def evaluate_tracking(
     gt: GroundTruth,
     preds: PredBoxes,
-    timeline: Timeline,
-    track_ids: Sequence[str | None],
-    tracking_scores: npt.NDArray[np.float64] | None = None,
     subsets: Sequence[str] = TRACKING_SUBSETS,
     progress: bool = False,
+    engine: str = "fast",
 ) -> dict[str, dict[str, Any]]:
     """Tracking metrics per subset (see the module docstring): ``{subset: {"amota", "amotp",
     "recall", "ids", ..., "label_metrics": {metric: {class: value}}}}``.
 
-    ``track_ids`` (P,) the predictions' tracking ids in file order (None: not tracked),
-    ``tracking_scores`` (P,) their scores (None: ``detection_score``); ``progress``: a bar (or
-    periodic lines in a log) over the devkit's per-class accumulations, the slow part.
+    ``gt`` needs its `Timeline` (`load_gt(..., need=("timeline",))`); the predictions' ids and
+    scores are their ``tracking_id`` (None: not tracked) and ``tracking_score``. ``progress``: a
+    bar (or periodic lines in a log) over the per-class accumulations; ``engine``: ``"fast"``
+    (`clear_mot`, the default) or ``"devkit"`` (the devkit's own `TrackingEval` on `TrackingBox`
+    tracks, the reference: same numbers, ~30x slower).
     """
     from beyondsight.core.progress import progress_bar
 
     unknown = [s for s in subsets if s not in TRACKING_SUBSETS]
     if unknown:
         raise ValueError(f"unknown tracking subset {unknown[0]!r}; known: {', '.join(TRACKING_SUBSETS)}")
-    if len(track_ids) != len(preds):
-        raise ValueError("track_ids needs one entry per predicted box")
-    _devkit_config()  # sets the devkit's global TRACKING_NAMES that `TrackingBox` checks
+    if engine not in TRACKING_ENGINES:
+        raise ValueError(f"unknown tracking engine {engine!r}; known: {', '.join(TRACKING_ENGINES)}")
+    timeline: Timeline = gt.require("timeline", "tracking")
+    track_ids, tracking_scores = preds.tracking_id, preds.tracking_score
+    if engine == "devkit":
+        _devkit_config()  # sets the devkit's global TRACKING_NAMES that `TrackingBox` checks
     b = gt.boxes
     if (b.instance_token == "").any():
         i = int(np.flatnonzero(b.instance_token == "")[0])
@@ -320,16 +291,24 @@ def evaluate_tracking(
     p_keep = np.flatnonzero(
         devkit_filter(preds, gt.bike_racks) & tracking_cls[preds.detection_class] & has_id
     )
-    scores = preds.score if tracking_scores is None else np.asarray(tracking_scores, dtype=np.float64)
+    scores = tracking_scores
     p_ids = [str(track_ids[i]) for i in p_keep]
-    pred_tracks = _tracks(gt, timeline, preds, p_keep, p_ids, scores[p_keep])
     g_base = devkit_filter(b, gt.bike_racks) & tracking_cls[b.detection_class]
     out: dict[str, dict[str, Any]] = {}
     bar = progress_bar(len(subsets) * len(TRACKING_NAMES), "tracking", "class", progress)
-    for s in subsets:
-        g_keep = np.flatnonzero(g_base & (b.num_pts != 0) if s == "nuscenes" else g_base)
-        gt_tracks = _tracks(gt, timeline, b, g_keep, b.instance_token[g_keep].tolist(), None)
-        # the devkit's accumulation mutates nothing, but keep the subsets independent anyway
-        out[s] = run_devkit_tracking(gt_tracks, pred_tracks, bar if progress else None)
+    if engine == "fast":
+        frames = _frames(timeline)
+        pred_arrays = _array_tracks(frames, preds, p_keep, p_ids, scores[p_keep])
+        for s in subsets:
+            g_keep = np.flatnonzero(g_base & (b.num_pts != 0) if s == "nuscenes" else g_base)
+            gt_arrays = _array_tracks(frames, b, g_keep, b.instance_token[g_keep].tolist(), None)
+            out[s] = _fast_summary(gt_arrays, pred_arrays, bar if progress else None)
+    else:
+        pred_tracks = _tracks(gt, timeline, preds, p_keep, p_ids, scores[p_keep])
+        for s in subsets:
+            g_keep = np.flatnonzero(g_base & (b.num_pts != 0) if s == "nuscenes" else g_base)
+            gt_tracks = _tracks(gt, timeline, b, g_keep, b.instance_token[g_keep].tolist(), None)
+            # the devkit's accumulation mutates nothing, but keep the subsets independent anyway
+            out[s] = run_devkit_tracking(gt_tracks, pred_tracks, bar if progress else None)
     bar.close()
     return out

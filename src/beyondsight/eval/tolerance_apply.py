@@ -33,7 +33,8 @@ from beyondsight.core.classes import DETECTION_NAMES, TOLERANCE_GROUP, TOLERANCE
 from beyondsight.core.constants import PAPER_TOLERANCE
 from beyondsight.core.io import is_json_real
 from beyondsight.core.types import NDArrayFloat
-from beyondsight.eval.inputs import EvalInputError, read_json_object
+from beyondsight.eval.inputs import GTBoxes
+from beyondsight.eval.json_fields import EvalInputError, read_json_object
 
 Coefficients = dict[str, tuple[float, float, float]]
 
@@ -92,3 +93,13 @@ def box_tolerance(
     a = np.abs(np.asarray(last_obs_accel, dtype=np.float64))
     tol = coef[:, 0] * t + coef[:, 1] * v * t + coef[:, 2] * a * t * t
     return np.where(t > 0, tol, 0.0)
+
+
+def gt_tolerance(
+    boxes: GTBoxes, tolerance: Mapping[str, Any] | str | os.PathLike[str] | None = None
+) -> NDArrayFloat:
+    """(N,) `box_tolerance` of every GT box, computed once per evaluation and shared by the
+    detection, motion and occlusion subsets."""
+    return box_tolerance(
+        boxes.detection_class, boxes.unobs_duration, boxes.last_obs_speed, boxes.last_obs_accel, tolerance
+    )
