@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from beyondsight.permanence.tolerance import Pairs, fit_tolerance_pairs
+from beyondsight.permanence.tolerance_fit import Pairs, fit_tolerance_pairs
 
 
 def main() -> None:

@@ -206,7 +206,7 @@ def demo(
     from .eval.export_gt import export_gt
     from .eval.planning import evaluate_constant_velocity
     from .permanence.extend import extend, format_stats
-    from .permanence.tolerance import fit_tolerance_pairs, format_coefficients, write_tolerance
+    from .permanence.tolerance_fit import fit_tolerance_pairs, format_coefficients, write_tolerance
     from .permanence.validate import format_quality, tolerance_pairs, validate
     from .sim.simulate import SimConfig, simulate
     from .train.loop import TrainConfig
@@ -325,7 +325,8 @@ def demo(
         figs / "retention.png",
         [n for n, _, _ in MODELS],
     )
-    val_scene = json.loads((data / SIM_VERSION / "splits.json").read_text())["val"][0]
+    val_scenes = json.loads((data / SIM_VERSION / "splits.json").read_text()).get("val", [])
+    val_scene = val_scenes[0]
     plot_scene(
         data,
         PERM_VERSION,
@@ -334,7 +335,7 @@ def demo(
         frames=f"0:{cfg.n_keyframes}:{max(cfg.n_keyframes // 4, 1)}",
     )
     timings["total"] = time.perf_counter() - t_all
-    n_val = len(json.loads((data / SIM_VERSION / "splits.json").read_text()).get("val", []))
+    n_val = len(val_scenes)
     data_note = (f"the embedded simulator, one seed ({cfg.seed}), {cfg.scenes} scenes of {cfg.n_keyframes} keyframes at "
                  f"2 Hz, one 32-beam LiDAR sweep per keyframe (radar: point counts only), no cameras; val: {n_val} scenes, "
                  f"{len(gt['samples'])} samples; LiDAR sim-small models trained on 2 CPU cores")  # fmt: skip

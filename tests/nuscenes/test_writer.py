@@ -598,3 +598,99 @@ def test_unserializable_value_is_a_version_error_naming_the_file(tmp_path):
     with pytest.raises(VersionError, match=r"^stats\.json: cannot write as JSON"):
         write_tiny(tmp_path, extra={"stats.json": {"x": object()}})
     assert sorted(p.name for p in tmp_path.iterdir()) == ["maps"]
+
+
+# ------------------------------------------------------------------------------ intermediate sweeps
+
+
+def with_sweeps(t: dict, follows: bool = False) -> dict:
+    """``t`` with four LIDAR_TOP sweeps (non-key-frame sample_data, own ego poses) between every two
+    keyframes of each scene, linked with them into one chain per scene; tokens ``("sweep", scene, k, j)``.
+
+    A sweep's sample is the keyframe nearest in time (nuScenes), or with ``follows`` the one after it
+    (the schema text's reading)."""
+    key_sd = {d["token"]: d for d in t["sample_data"]}
+    for name, n in SCENES.items():
+        chain = []
+        for k in range(n):
+            kd = key_sd[make_token("sample_data", name, k)]
+            chain.append(kd)
+            for j in range(1, 5) if k + 1 < n else ():
+                ts = kd["timestamp"] + 100_000 * j
+                tok = make_token("sweep", name, k, j)
+                owner = k + 1 if follows or j > 2 else k
+                pose = {
+                    "token": tok,
+                    "timestamp": ts,
+                    "rotation": [1.0, 0.0, 0.0, 0.0],
+                    "translation": [0.0, 0.0, 0.0],
+                }
+                sweep = dict(kd, token=tok, sample_token=make_token("sample", name, owner), ego_pose_token=tok,
+                             timestamp=ts, is_key_frame=False, filename=f"sweeps/LIDAR_TOP/{name}-{k}-{j}.pcd.bin")  # fmt: skip
+                t["ego_pose"].append(pose)
+                t["sample_data"].append(sweep)
+                chain.append(sweep)
+        link_chain(chain)
+    return t
+
+
+def _sweep(t, name="scene-0", k=0, j=1):
+    return next(d for d in t["sample_data"] if d["token"] == make_token("sweep", name, k, j))
+
+
+def test_tables_with_sweeps_are_valid_and_the_devkit_keeps_the_keyframes(tmp_path):
+    from nuscenes.nuscenes import NuScenes
+
+    validate_tables(with_sweeps(make_tables(), follows=True))  # the schema text's reading passes too
+    tables = with_sweeps(make_tables())
+    validate_tables(tables)
+    (tmp_path / "maps").mkdir()
+    (tmp_path / MAP_FILE).write_bytes(b"\x89PNG")
+    write_version(tmp_path, "v1.0-tiny", tables)
+    nusc = NuScenes(version="v1.0-tiny", dataroot=str(tmp_path), verbose=False)
+    assert len(nusc.sample_data) == sum(n + 4 * (n - 1) for n in SCENES.values())
+    for s in nusc.sample:
+        sd = nusc.get("sample_data", s["data"]["LIDAR_TOP"])
+        assert sd["is_key_frame"] and sd["timestamp"] == s["timestamp"]
+
+
+def _sweep_far_from_its_sample(t):
+    d = _sweep(t, k=0, j=1)
+    d["sample_token"] = make_token("sample", "scene-0", 2)
+    return "sample_data.json", d["token"], "sample_token"
+
+
+def _sweep_chain_mixes_scenes(t):
+    last0 = next(d for d in t["sample_data"] if d["token"] == make_token("sample_data", "scene-0", 3))
+    first1 = next(d for d in t["sample_data"] if d["token"] == make_token("sample_data", "scene-1", 0))
+    last0["next"], first1["prev"] = first1["token"], last0["token"]
+    return "sample_data.json", last0["token"], "next"
+
+
+def _sweep_marked_key_frame(t):
+    d = _sweep(t, k=1, j=1)
+    d["is_key_frame"] = True
+    return "sample_data.json", d["token"], "is_key_frame"
+
+
+def _sweep_out_of_time_order(t):
+    a, b = _sweep(t, k=1, j=2), _sweep(t, k=1, j=3)
+    a["timestamp"], b["timestamp"] = b["timestamp"], a["timestamp"]
+    return "sample_data.json", a["token"], "next"
+
+
+SWEEP_CASES = [
+    _sweep_far_from_its_sample,
+    _sweep_chain_mixes_scenes,
+    _sweep_marked_key_frame,
+    _sweep_out_of_time_order,
+]
+
+
+@pytest.mark.parametrize("corrupt", SWEEP_CASES, ids=[c.__name__.strip("_") for c in SWEEP_CASES])
+def test_sweep_errors_name_table_token_and_field(corrupt):
+    tables = with_sweeps(make_tables())
+    table, token, field = corrupt(tables)
+    with pytest.raises(VersionError) as info:
+        validate_tables(tables)
+    assert str(info.value).startswith(f"{table} token={token} field={field}: "), str(info.value)

@@ -116,6 +116,25 @@ def test_rerun_is_safe_and_deterministic(sim_root: Path) -> None:
     assert not [p for p in sim_root.iterdir() if p.name.startswith(".v1.0-sim")]
 
 
+def test_a_version_with_lidar_sweeps_extends_and_exports_like_one_without(tmp_path: Path) -> None:
+    from beyondsight.eval.export_gt import export_gt
+
+    gts, sample_data = [], []
+    for sweeps in (False, True):
+        root = tmp_path / f"sweeps-{sweeps}"
+        simulate(root, scenes=2, seed=7, workers=1, config=SimConfig(n_keyframes=8, lidar_sweeps=sweeps))
+        extend(root, "v1.0-sim", workers=1)
+        perm = _load(root, "v1.0-sim-permanence")
+        assert all(perm.get("sample_data", s["data"]["LIDAR_TOP"])["is_key_frame"] for s in perm.sample)
+        sample_data.append(json.loads((root / "v1.0-sim-permanence" / "sample_data.json").read_text()))
+        assert sample_data[-1] == json.loads((root / "v1.0-sim" / "sample_data.json").read_text())
+        gts.append(export_gt(root, "v1.0-sim-permanence", "val"))
+        anns = (root / "v1.0-sim-permanence" / "sample_annotation.json").read_bytes()
+        gts[-1]["anns"] = anns
+    assert len(sample_data[1]) == 2 * (8 + 4 * 7) and len(sample_data[0]) == 2 * 8
+    assert gts[0] == gts[1]  # the permanence labels and gt.json do not see the sweeps
+
+
 # -------------------------------------------------------------------------------------- edge cases
 
 

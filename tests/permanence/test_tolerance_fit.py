@@ -8,7 +8,7 @@ import numpy as np
 from scipy.optimize import linprog
 
 from beyondsight.core.constants import PAPER_TOLERANCE
-from beyondsight.permanence.tolerance import (
+from beyondsight.permanence.tolerance_fit import (
     Pairs,
     _dual_lp,
     fit_quantile,

@@ -1,4 +1,4 @@
-"""Tests of the ray-cast LiDAR / radar models (beyondsight.sim.sensors)."""
+"""Tests of the ray-cast LiDAR / radar models (beyondsight.sim.sensors and the modules behind it)."""
 
 from __future__ import annotations
 
@@ -14,6 +14,9 @@ from pyquaternion import Quaternion
 from beyondsight.core.constants import LIDAR_MOUNT
 from beyondsight.core.geometry import points_in_boxes, transform_points
 from beyondsight.sim import sensors
+from beyondsight.sim.lidar import lidar_grid
+from beyondsight.sim.radar import radar_grid
+from beyondsight.sim.raycast import cast_rays
 from beyondsight.sim.sensors import (
     LidarSpec,
     RadarSpec,
@@ -179,17 +182,17 @@ def test_culled_cast_matches_brute_force() -> None:
     actors, statics = random_scene(rng, n=40, m=10)
     boxes = np.vstack([actors, statics])
     spec = LidarSpec(n_beams=16, n_azimuth=360)
-    grid = sensors._lidar_grid(spec)
+    grid = lidar_grid(spec)
     for tilt_angle in (0.0, 0.05):
         rotation = Quaternion(axis=[0.2, 1.0, 0.0], angle=tilt_angle).rotation_matrix @ pose(yaw=0.4)[:3, :3]
         origin = np.array([1.0, -2.0, 1.84])
-        cast = sensors._cast(origin, rotation, grid, boxes, len(actors), 70.0, 71.0, True)
+        cast = cast_rays(origin, rotation, grid, boxes, len(actors), 70.0, 71.0, True)
         expected = brute_force_first_hit(origin, rotation, grid.dirs, boxes, 70.0)
         assert np.array_equal(cast.kind, expected)
-    radar_grid = sensors._radar_grid(RadarSpec())
+    fan = radar_grid(RadarSpec())
     origin = np.array([3.4, 0.0, 0.5])
-    cast = sensors._cast(origin, np.eye(3), radar_grid, boxes, len(actors), 250.0, 250.0, False)
-    assert np.array_equal(cast.kind, brute_force_first_hit(origin, np.eye(3), radar_grid.dirs, boxes, 250.0))
+    cast = cast_rays(origin, np.eye(3), fan, boxes, len(actors), 250.0, 250.0, False)
+    assert np.array_equal(cast.kind, brute_force_first_hit(origin, np.eye(3), fan.dirs, boxes, 250.0))
 
 
 def test_visible_fraction_half_hidden() -> None:

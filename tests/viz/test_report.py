@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from beyondsight.permanence.extend import extend
-from beyondsight.permanence.tolerance import fit_tolerance_pairs
+from beyondsight.permanence.tolerance_fit import fit_tolerance_pairs
 from beyondsight.permanence.validate import tolerance_pairs, validate
 from beyondsight.sim.simulate import SimConfig, simulate
 from beyondsight.viz.report import write_report

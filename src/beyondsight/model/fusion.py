@@ -8,9 +8,9 @@ observation's new detections. An actor is *observed*, and its prior copy a dupli
 kept, when another observation query on it (centre within the prior box's circumscribed circle,
 `same_actor_radius`) reaches ``min(prior confidence, fusion_observed_threshold)`` (0.2, SparseDrive's
 tracking threshold: confident enough to be a detection of its own). Why: slot-only selection kept
-the prior copy of every actor a fresh query had re-detected (3,051 of the 4,481 prior-kept slots
-above 0.3 over four training scenes were such duplicates, 733 were actors); the refine head then
-learned to lower every prior-kept slot and hidden actors faded (docs/experiments.md). The class logits of the kept proposal are the base of the posterior's
+the prior copy of every actor a fresh query had re-detected (most confident prior-kept slots were
+such duplicates); the refine head then learned to lower every prior-kept slot and hidden actors
+faded (counts in docs/model.md, "Departure 4"). The class logits of the kept proposal are the base of the posterior's
 (the refine head's class layer starts at zero, `prior.residual_logits`), so the posterior starts as
 the more confident proposal and refines it. A final refinement stage follows: self-attention over all N queries,
 norm, a two-layer MLP, norm, and a refine head (boxes, classes, centerness/yawness) — plus the

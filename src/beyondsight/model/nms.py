@@ -1,17 +1,17 @@
 """Class-aware circle NMS on decoded detections (CenterPoint's circle NMS, YOLACT's "Fast NMS" order).
 
 SparseDrive decodes without NMS: one-to-one matching teaches every actor a single query. A sparse
-detector trained for a few epochs has not learned that yet. On the committed sim-small checkpoints,
-32 % of the car false positives that score above 0.3 lie within 2 m of a car another prediction
-already matched (`docs/experiments.md`). Those duplicates are false positives in every subset. The rule
+detector trained for a few epochs has not learned that yet: many of its confident false positives
+lie within 2 m of an actor another prediction already matched (measured in docs/model.md,
+"Departure 5"). Those duplicates are false positives in every subset. The rule
 is physical, not tuned: two vehicle centres are never within 2 m (the devkit's TP threshold), and
 two people, bicycles or cones never within 0.5 m. Written here because torchvision's box NMS is
 IoU-based, and torchvision does not install beside this project's CPU torch.
 
 Fast NMS: a box is dropped when a higher-scoring box of its class lies within that box's radius,
 whether or not the higher one was itself dropped. That is one vectorized pass and no per-box loop.
-It can drop a little more than greedy NMS: on the committed BeyondSight val outputs, mAP_obs was
-0.1174 against 0.1175 for greedy.
+It can drop a little more than greedy NMS, which changes mAP by well under 0.001 on the committed
+checkpoints' val outputs.
 """
 
 from __future__ import annotations

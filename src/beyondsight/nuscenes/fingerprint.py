@@ -1,9 +1,9 @@
 """A fingerprint of a version's annotations that tells other data from float noise between CPUs.
 
 Why: the same simulator seed gives the same annotations on every x86 CPU except in the last bits of
-some floats (vectorised transcendental functions and BLAS kernels differ by CPU: regenerating the
-demo's permanence version with NumPy's AVX paths and OpenBLAS's Zen kernels turned off changes 1,904
-of its 72,358 boxes by at most 1.4e-12 m), so a SHA-1 of ``sample_annotation.json`` rejects data that
+some floats (vectorised transcendental functions and BLAS kernels differ by CPU: with NumPy's AVX paths and
+OpenBLAS's CPU-specific kernels turned off, a few percent of the demo's permanence boxes move by
+about 1e-12 m), so a SHA-1 of ``sample_annotation.json`` rejects data that
 is the same for every purpose. The fingerprint splits a record into what must be equal and what may
 differ by a tolerance:
 

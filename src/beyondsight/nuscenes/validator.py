@@ -14,7 +14,11 @@ far from its cause otherwise.
    of 3/3/4 numbers; unit quaternions (``|norm - 1| <= 1e-6``); sizes > 0;
 4. prev/next chains of sample, sample_data and sample_annotation: mutual (``a.next == b`` iff
    ``b.prev == a``), strictly increasing in time (an annotation's time is its sample's), and never
-   crossing a scene / a sensor / an instance;
+   crossing a scene / a sensor / an instance (a sample_data chain, keyframes and sweeps together,
+   neither a sensor nor a scene); a non-key-frame sample_data (an intermediate sweep) lies strictly
+   between the times of its sample's prev and next samples (nuScenes gives it the sample nearest in
+   time; the schema text says the following one: both pass); at most one key-frame sample_data per
+   sample and sensor;
 5. one chain per instance and per scene, whose length, first and last token are what the instance
    (``nbr_annotations``, ``first_annotation_token``, ``last_annotation_token``) and the scene
    (``nbr_samples``, ``first_sample_token``, ``last_sample_token``) records say;
@@ -28,11 +32,10 @@ that they exist under DATAROOT when it loads the version.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import numpy as np
 
 from ..core.io import is_json_real
+from .chains import check_chain, check_owners, link_indices
 from .schema import OPTIONAL_ON_READ, REQUIRED_FIELDS, TABLE_NAMES, VersionError, record_error
 
 Tables = dict[str, list[dict]]
@@ -267,123 +270,67 @@ def _vector_column(tables: Tables, table: str, field: str, width: int, kind: str
             )
 
 
-def _link_indices(records: list[dict], index: dict[str, int], field: str) -> np.ndarray:
-    return np.fromiter(
-        (index[r[field]] if r[field] else -1 for r in records), dtype=np.int64, count=len(records)
-    )
-
-
-def _check_chain(
-    table: str,
-    records: list[dict],
-    prev: np.ndarray,
-    nxt: np.ndarray,
-    time: np.ndarray,
-    group: np.ndarray,
-    group_what: str,
-    group_names: Sequence[str],
+def _check_sample_data_samples(
+    sds: list[dict],
+    sd_next: np.ndarray,
+    sd_time: np.ndarray,
+    sd_sensor: np.ndarray,
+    sample_index: dict[str, int],
+    s_prev: np.ndarray,
+    s_next: np.ndarray,
+    s_scene: np.ndarray,
+    sample_ts: np.ndarray,
+    channels: list[str],
 ) -> None:
-    n = len(records)
+    """How sample_data records (keyframes and sweeps) relate to their samples (step 4, vectorised)."""
+    n = len(sds)
     if n == 0:
         return
-    me = np.arange(n)
-    has_next, has_prev = nxt >= 0, prev >= 0
-    nxt_safe, prev_safe = np.where(has_next, nxt, 0), np.where(has_prev, prev, 0)
-
-    bad = has_next & (prev[nxt_safe] != me)
+    sd_sample = np.fromiter((sample_index[r["sample_token"]] for r in sds), np.int64, n)
+    key = np.fromiter((r["is_key_frame"] for r in sds), bool, n)
+    scene = s_scene[sd_sample]
+    has_next = sd_next >= 0
+    nxt = np.where(has_next, sd_next, 0)
+    bad = has_next & (scene[nxt] != scene)
     if bad.any():
         k = int(np.flatnonzero(bad)[0])
-        other = records[nxt[k]]
+        other = sds[sd_next[k]]
         raise record_error(
-            table, records[k]["token"], "next", f"points to {other['token']} whose prev is {other['prev']!r}"
-        )
-    bad = has_prev & (nxt[prev_safe] != me)
-    if bad.any():
-        k = int(np.flatnonzero(bad)[0])
-        other = records[prev[k]]
-        raise record_error(
-            table, records[k]["token"], "prev", f"points to {other['token']} whose next is {other['next']!r}"
-        )
-    bad = has_next & (time[nxt_safe] <= time)
-    if bad.any():
-        k = int(np.flatnonzero(bad)[0])
-        raise record_error(
-            table,
-            records[k]["token"],
+            "sample_data",
+            sds[k]["token"],
             "next",
-            f"not time-ordered: points to {records[nxt[k]]['token']} at t={int(time[nxt[k]])}, "
-            f"not after this record's t={int(time[k])}",
+            f"chain mixes scenes: points to {other['token']} of sample {other['sample_token']} in "
+            f"another scene than this record's sample {sds[k]['sample_token']}",
         )
-    bad = has_next & (group[nxt_safe] != group)
+    # a sweep lies strictly between its sample's neighbours in time
+    prev_s, next_s = s_prev[sd_sample], s_next[sd_sample]
+    lo = np.where(prev_s >= 0, sample_ts[np.maximum(prev_s, 0)], np.iinfo(np.int64).min)
+    hi = np.where(next_s >= 0, sample_ts[np.maximum(next_s, 0)], np.iinfo(np.int64).max)
+    bad = ~key & ((sd_time <= lo) | (sd_time >= hi))
     if bad.any():
         k = int(np.flatnonzero(bad)[0])
         raise record_error(
-            table,
-            records[k]["token"],
-            "next",
-            f"chain mixes {group_what}s: points to {records[nxt[k]]['token']} of {group_what} "
-            f"{group_names[group[nxt[k]]]}, this record is of {group_names[group[k]]}",
+            "sample_data",
+            sds[k]["token"],
+            "sample_token",
+            f"non-key-frame at t={int(sd_time[k])} is not between the samples before and after its "
+            f"sample {sds[k]['sample_token']} (t={int(sample_ts[sd_sample[k]])}): a sweep belongs to "
+            "the sample nearest in time",
         )
-
-
-def _check_owners(
-    table: str,
-    records: list[dict],
-    prev: np.ndarray,
-    nxt: np.ndarray,
-    group: np.ndarray,
-    owner_table: str,
-    owners: list[dict],
-    index: dict[str, int],
-    fields: tuple[str, str, str],
-    counts_given: np.ndarray,
-) -> None:
-    """One chain per owner (instance / scene) whose count, first and last match the owner record."""
-    n_owner = len(owners)
-    heads = np.flatnonzero(prev < 0)
-    tails = np.flatnonzero(nxt < 0)
-    per_owner = np.bincount(group[heads], minlength=n_owner)
-    if (per_owner > 1).any():
-        g = int(np.flatnonzero(per_owner > 1)[0])
-        second = heads[group[heads] == g][1]
+    # one key-frame sample_data per sample and sensor (the devkit's `sample['data']` keeps one)
+    n_sensor = len(channels)
+    kf = np.flatnonzero(key)
+    pair = sd_sample[kf] * n_sensor + sd_sensor[kf]
+    order = np.argsort(pair, kind="stable")
+    dup = np.flatnonzero(pair[order][1:] == pair[order][:-1])
+    if dup.size:
+        k = int(kf[order[dup[0] + 1]])
         raise record_error(
-            table,
-            records[second]["token"],
-            "prev",
-            f"starts a second chain of {owner_table} {owners[g]['token']} (its chain is split)",
+            "sample_data",
+            sds[k]["token"],
+            "is_key_frame",
+            f"a second key-frame {channels[sd_sensor[k]]} sample_data for sample {sds[k]['sample_token']}",
         )
-    head_of = np.full(n_owner, -1, dtype=np.int64)
-    tail_of = np.full(n_owner, -1, dtype=np.int64)
-    head_of[group[heads]] = heads
-    tail_of[group[tails]] = tails
-    counts = np.bincount(group, minlength=n_owner)
-    count_field, first_field, last_field = fields
-
-    bad = counts_given != counts
-    if bad.any():
-        g = int(np.flatnonzero(bad)[0])
-        raise record_error(
-            owner_table,
-            owners[g]["token"],
-            count_field,
-            f"is {int(counts_given[g])} but {table} has {int(counts[g])} records of it",
-        )
-    empty = counts == 0
-    if empty.any():
-        g = int(np.flatnonzero(empty)[0])
-        raise record_error(owner_table, owners[g]["token"], first_field, f"has no {table} records")
-    for field, want in ((first_field, head_of), (last_field, tail_of)):
-        given = np.fromiter((index[o[field]] for o in owners), dtype=np.int64, count=n_owner)
-        bad = given != want
-        if bad.any():
-            g = int(np.flatnonzero(bad)[0])
-            where = "starts" if field == first_field else "ends"
-            raise record_error(
-                owner_table,
-                owners[g]["token"],
-                field,
-                f"is {owners[g][field]} but its {table} chain {where} at {records[want[g]]['token']}",
-            )
 
 
 def validate_tables(tables: Tables) -> None:
@@ -416,11 +363,11 @@ def validate_tables(tables: Tables) -> None:
     sample_ts = ints[("sample", "timestamp")]
 
     # sample chains: time-ordered within a scene, one per scene
-    s_prev = _link_indices(samples, index["sample"], "prev")
-    s_next = _link_indices(samples, index["sample"], "next")
+    s_prev = link_indices(samples, index["sample"], "prev")
+    s_next = link_indices(samples, index["sample"], "next")
     s_scene = np.fromiter((index["scene"][r["scene_token"]] for r in samples), np.int64, len(samples))
     scene_tokens = [r["token"] for r in scenes]
-    _check_chain("sample", samples, s_prev, s_next, sample_ts, s_scene, "scene", scene_tokens)
+    check_chain("sample", samples, s_prev, s_next, sample_ts, s_scene, "scene", scene_tokens)
 
     # sample_data chains: time-ordered per sensor
     cs_index, sensor_index = index["calibrated_sensor"], index["sensor"]
@@ -435,27 +382,40 @@ def validate_tables(tables: Tables) -> None:
         else np.zeros(0, dtype=np.int64)
     )
     sensor_tokens = [r["token"] for r in tables["sensor"]]
-    _check_chain(
+    check_chain(
         "sample_data",
         sds,
-        _link_indices(sds, index["sample_data"], "prev"),
-        _link_indices(sds, index["sample_data"], "next"),
+        link_indices(sds, index["sample_data"], "prev"),
+        link_indices(sds, index["sample_data"], "next"),
         ints[("sample_data", "timestamp")],
         sd_sensor,
         "sensor",
         sensor_tokens,
     )
 
+    _check_sample_data_samples(
+        sds,
+        link_indices(sds, index["sample_data"], "next"),
+        ints[("sample_data", "timestamp")],
+        sd_sensor,
+        index["sample"],
+        s_prev,
+        s_next,
+        s_scene,
+        sample_ts,
+        [r["channel"] for r in tables["sensor"]],
+    )
+
     # annotation chains: ordered by their sample's time, within one instance
-    a_prev = _link_indices(anns, index["sample_annotation"], "prev")
-    a_next = _link_indices(anns, index["sample_annotation"], "next")
+    a_prev = link_indices(anns, index["sample_annotation"], "prev")
+    a_next = link_indices(anns, index["sample_annotation"], "next")
     a_sample = np.fromiter((index["sample"][r["sample_token"]] for r in anns), np.int64, len(anns))
     a_time = sample_ts[a_sample] if len(anns) else np.zeros(0, dtype=np.int64)
     a_inst = np.fromiter((index["instance"][r["instance_token"]] for r in anns), np.int64, len(anns))
     instance_tokens = [r["token"] for r in instances]
-    _check_chain("sample_annotation", anns, a_prev, a_next, a_time, a_inst, "instance", instance_tokens)
+    check_chain("sample_annotation", anns, a_prev, a_next, a_time, a_inst, "instance", instance_tokens)
 
-    _check_owners(
+    check_owners(
         "sample_annotation",
         anns,
         a_prev,
@@ -467,7 +427,7 @@ def validate_tables(tables: Tables) -> None:
         ("nbr_annotations", "first_annotation_token", "last_annotation_token"),
         ints[("instance", "nbr_annotations")],
     )
-    _check_owners(
+    check_owners(
         "sample",
         samples,
         s_prev,

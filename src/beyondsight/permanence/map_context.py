@@ -200,14 +200,24 @@ def map_source(dataroot: str | Path, map_record: dict, location: str) -> tuple[s
     """Where a log's map comes from: ``("sim", drivable rectangles (R, 4))`` from the simulator's
     ``maps/<token>.json`` beside the raster, ``("nuscenes", NuScenesMap)`` from the map expansion
     ``maps/expansion/<location>.json``, or None when the dataset has no usable map."""
+    kind, path = map_file(dataroot, map_record, location)
+    if kind == "sim":
+        town = json.loads(path.read_text())
+        return "sim", np.asarray(town["drivable"], dtype=np.float64).reshape(-1, 4)
+    if kind == "nuscenes":
+        return "nuscenes", nuscenes_map(str(dataroot), location)
+    return None
+
+
+def map_file(dataroot: str | Path, map_record: dict, location: str) -> tuple[str | None, Path]:
+    """Which map file a log would use, without reading it: ``("sim", maps/<token>.json)``,
+    ``("nuscenes", maps/expansion/<location>.json)``, or ``(None, the expansion path)``."""
     root = Path(dataroot)
     sim_json = (root / map_record["filename"]).with_suffix(".json")
     if sim_json.exists():
-        town = json.loads(sim_json.read_text())
-        return "sim", np.asarray(town["drivable"], dtype=np.float64).reshape(-1, 4)
-    if (root / "maps" / "expansion" / f"{location}.json").exists():
-        return "nuscenes", nuscenes_map(str(root), location)
-    return None
+        return "sim", sim_json
+    expansion = root / "maps" / "expansion" / f"{location}.json"
+    return ("nuscenes" if expansion.exists() else None), expansion
 
 
 def map_context(dataroot: str | Path, map_record: dict, location: str) -> MapContext | None:

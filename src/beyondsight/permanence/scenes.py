@@ -13,7 +13,7 @@ import numpy as np
 from ..core.constants import US_PER_S
 from ..core.geometry import NDArrayFloat
 from ..core.tracks import Track
-from .map_context import MapContext, map_context
+from .map_context import MapContext, map_context, map_file
 from .plausibility import DrivableFn, drivable_area
 
 
@@ -76,10 +76,7 @@ def missing_map_expansions(works: list[SceneWork]) -> list[str]:
         if w.map_spec is None:
             continue
         root, rec, location = w.map_spec
-        if (
-            not (Path(root) / rec["filename"]).with_suffix(".json").exists()
-            and not (Path(root) / "maps" / "expansion" / f"{location}.json").exists()
-        ):
+        if map_file(root, rec, location)[0] is None:
             missing.add(location)
     return sorted(missing)
 
