@@ -137,3 +137,53 @@ def test_the_visibility_channels_feed_the_encoder_and_leave_the_default_raster_a
     assert [m.shape[1] for m in maps] == [16, 16, 16] and enc.stages[0][0][
         0
     ].in_channels == NUM_RASTER_FEATURES + 2
+
+
+SWEEPS = BEVConfig(
+    point_cloud_range=CFG.point_cloud_range,
+    grid=CFG.grid,
+    channels=CFG.channels,
+    sweep_features=True,
+    subcell=True,
+)
+
+
+def test_sweep_and_subcell_channels_hold_the_time_lags_and_offsets_of_a_cells_points() -> None:
+    # cell (row 10, col 8) spans x 0..1, y 2..3: a keyframe point and a sweep point 0.2 s old
+    pts = torch.tensor(
+        [
+            [0.25, 2.25, 0.0, 100.0, 0.0, 0.0],
+            [0.75, 2.25, 0.0, 100.0, 0.0, 0.2],
+            [-7.5, -7.5, 0.0, 50.0, 0.0, 0.4],  # cell (0, 0): an old point only
+        ]
+    )
+    r = rasterize_points([pts], SWEEPS)[0]
+    assert r.shape == (NUM_RASTER_FEATURES + 4, 16, 16)
+    lag, current, off_x, off_y = r[NUM_RASTER_FEATURES:, 10, 8]
+    torch.testing.assert_close(lag, torch.tensor(0.1 / 0.5))  # mean lag 0.1 s over 0.5 s
+    torch.testing.assert_close(current, torch.tensor(0.5))  # one of its two points is the keyframe's
+    torch.testing.assert_close(off_x, torch.tensor(0.0))  # x at 0.25 and 0.75: centred
+    torch.testing.assert_close(off_y, torch.tensor(-0.5))  # y at 2.25: a quarter cell below the centre
+    assert r[NUM_RASTER_FEATURES + 1, 0, 0] == 0 and r[0, 0, 0] == 1  # occupied by an old point only
+    # the base channels do not change, and points without a lag column are the keyframe's own
+    torch.testing.assert_close(r[:NUM_RASTER_FEATURES], rasterize_points([pts[:, :5]], CFG)[0])
+    no_lag = rasterize_points([pts[:, :5]], SWEEPS)[0]
+    assert no_lag[NUM_RASTER_FEATURES].sum() == 0 and no_lag[NUM_RASTER_FEATURES + 1, 0, 0] == 1
+    enc = BEVEncoder(SWEEPS, 16)
+    assert enc.stages[0][0][0].in_channels == NUM_RASTER_FEATURES + 4
+    assert [m.shape[1] for m in enc([pts, pts[:1]])] == [16, 16, 16]
+
+
+def test_visibility_uses_the_keyframe_rays_only() -> None:
+    ring = _ring(6.0)
+    key = torch.cat([ring, torch.zeros(len(ring), 1)], 1)
+    # an old sweep's return inside the free space: it neither occupies the cell for the rays nor adds rays
+    old = torch.tensor([[3.0, 0.2, 0.5, 10.0, 0.0, 0.3], [-18.0, 0.0, 0.5, 10.0, 0.0, 0.3]])
+    vis = BEVConfig(
+        point_cloud_range=VIS.point_cloud_range, grid=VIS.grid, channels=VIS.channels, visibility=True
+    )
+    a = rasterize_points([key], vis, torch.zeros(1, 3))[0]
+    b = rasterize_points([torch.cat([key, old])], vis, torch.zeros(1, 3))[0]
+    sl = slice(NUM_RASTER_FEATURES, NUM_RASTER_FEATURES + 2)
+    torch.testing.assert_close(a[sl], b[sl])
+    assert b[0][_cell(3.0, 0.2)] == 1 and b[NUM_RASTER_FEATURES][_cell(3.0, 0.2)] == 1

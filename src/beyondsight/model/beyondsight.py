@@ -28,7 +28,7 @@ from beyondsight.model.anchors import AnchorEncoder, decode_boxes, grid_anchors
 from beyondsight.model.batch import Batch, DetOutput, Outputs
 from beyondsight.model.config import ModelConfig
 from beyondsight.model.detection import ObservationDecoder
-from beyondsight.model.encoders import NUM_RASTER_FEATURES, BEVEncoder, CameraEncoder
+from beyondsight.model.encoders import BEVEncoder, CameraEncoder, visibility_channels
 from beyondsight.model.fusion import PosteriorFusionDecoder
 from beyondsight.model.instance_bank import (
     Propagated,
@@ -128,7 +128,7 @@ class BeyondSightModel(nn.Module):
                 "bev",
                 self.encoder.from_raster(raster),
                 point_cloud_range=self.cfg.bev.point_cloud_range,
-                visibility=raster[:, NUM_RASTER_FEATURES:] if self.cfg.bev.visibility else None,
+                visibility=raster[:, visibility_channels(self.cfg.bev)] if self.cfg.bev.visibility else None,
             )
         if batch.images is None or batch.lidar2img is None:
             raise ValueError("this model needs batch.images and batch.lidar2img")

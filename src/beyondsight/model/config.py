@@ -58,6 +58,16 @@ class BEVConfig:
     #: two more input channels from the rays of the sweep, free and unknown space
     #: (`encoders.visibility_raster`): what tells "occluded" from "seen empty".
     visibility: bool = False
+    #: two more input channels from aggregated sweeps (points with a time-lag column, `train.dataset`
+    #: ``lidar_sweeps``): the cell's mean time lag and the share of its points from the keyframe.
+    sweep_features: bool = False
+    #: LiDAR sweeps per keyframe: the keyframe's and the ``lidar_sweeps - 1`` before it, motion
+    #: compensated into the keyframe's ego frame with a time-lag column (`train.dataset`); 1 is the
+    #: keyframe alone. nuScenes detectors use 10 (20 Hz LiDAR); the simulator's sweeps are at 10 Hz.
+    lidar_sweeps: int = 1
+    #: two more input channels: the mean offset of a cell's points from its centre (x, y), so the
+    #: raster keeps positions finer than its 0.8 m cells.
+    subcell: bool = False
 
 
 @dataclass(frozen=True)

@@ -27,6 +27,16 @@ from beyondsight.model.config import BEVConfig, CameraConfig
 
 NUM_RASTER_FEATURES: Final[int] = 7
 NUM_VISIBILITY_FEATURES: Final[int] = 2
+#: with ``BEVConfig.sweep_features``: the cell's mean time lag (s, over `SWEEP_LAG_SCALE`) and the
+#: share of its points from the keyframe sweep.
+NUM_SWEEP_FEATURES: Final[int] = 2
+#: a time lag of this many seconds (one keyframe interval) maps to 1.
+SWEEP_LAG_SCALE: Final[float] = 0.5
+#: with ``BEVConfig.subcell``: the mean x and y offset of the cell's points from its centre, in
+#: half cells (-1 .. 1): where in a 0.8 m cell the returns lie.
+NUM_SUBCELL_FEATURES: Final[int] = 2
+#: the column of a point that holds its time lag (s) when sweeps are aggregated (`train.dataset`).
+TIME_LAG_COLUMN: Final[int] = 5
 _LOG_COUNT_SCALE: Final[float] = 1.0 / 4.0  # log1p(count) of ~50 points -> about 1
 #: azimuth bins of the visibility raster: 0.5 degrees, about the azimuth step of nuScenes' LIDAR_TOP
 #: at 20 Hz (0.33 degrees) and of the simulator's LiDAR, so that a bin holds a ray of every beam.
@@ -40,8 +50,21 @@ VISIBILITY_MAX_Z: Final[float] = 1.0
 
 
 def num_raster_features(cfg: BEVConfig) -> int:
-    """Input channels of the BEV raster of ``cfg``."""
-    return NUM_RASTER_FEATURES + (NUM_VISIBILITY_FEATURES if cfg.visibility else 0)
+    """Input channels of the BEV raster of ``cfg``: the base statistics, then (when switched on)
+    visibility, sweep and sub-cell channels, in that order."""
+    return (
+        NUM_RASTER_FEATURES
+        + (NUM_VISIBILITY_FEATURES if cfg.visibility else 0)
+        + (NUM_SWEEP_FEATURES if cfg.sweep_features else 0)
+        + (NUM_SUBCELL_FEATURES if cfg.subcell else 0)
+    )
+
+
+def visibility_channels(cfg: BEVConfig) -> slice:
+    """Where the free / unknown channels sit in the raster of ``cfg`` (empty when switched off)."""
+    return slice(
+        NUM_RASTER_FEATURES, NUM_RASTER_FEATURES + (NUM_VISIBILITY_FEATURES if cfg.visibility else 0)
+    )
 
 
 def visibility_raster(points: Tensor, origin: Tensor, cfg: BEVConfig, occupied: Tensor) -> Tensor:
@@ -89,17 +112,21 @@ def visibility_raster(points: Tensor, origin: Tensor, cfg: BEVConfig, occupied: 
 
 
 def rasterize_points(points: list[Tensor], cfg: BEVConfig, origins: Tensor | None = None) -> Tensor:
-    """Pillar statistics ``(B, 7, H, W)`` of B point clouds ``(P_i, >=4)`` (x, y, z, intensity, ...);
-    with ``cfg.visibility`` ``(B, 9, H, W)``, the rays cast from ``origins (B, 3)`` (the sensor in
-    the ego frame; the ego origin when None)."""
+    """Pillar statistics ``(B, C, H, W)`` of B point clouds ``(P_i, >=4)`` (x, y, z, intensity,
+    ring[, time lag]), C = `num_raster_features`: the 7 base channels; with ``cfg.visibility`` free /
+    unknown space from the rays of the keyframe sweep (time lag 0) cast from ``origins (B, 3)`` (the
+    sensor in the ego frame; the ego origin when None); with ``cfg.sweep_features`` the time-lag
+    channels; with ``cfg.subcell`` the points' mean offsets within their cells."""
     x0, y0, z0, x1, y1, z1 = cfg.point_cloud_range
     rows, cols = cfg.grid
     out = []
     for b, pts in enumerate(points):
         pts = pts.to(torch.float32)
-        every = pts
-        ix = ((pts[:, 0] - x0) / (x1 - x0) * cols).floor().long()
-        iy = ((pts[:, 1] - y0) / (y1 - y0) * rows).floor().long()
+        has_lag = pts.shape[1] > TIME_LAG_COLUMN
+        every = pts[pts[:, TIME_LAG_COLUMN] == 0] if has_lag else pts
+        fx = (pts[:, 0] - x0) / (x1 - x0) * cols
+        fy = (pts[:, 1] - y0) / (y1 - y0) * rows
+        ix, iy = fx.floor().long(), fy.floor().long()
         keep = (ix >= 0) & (ix < cols) & (iy >= 0) & (iy < rows) & (pts[:, 2] >= z0) & (pts[:, 2] < z1)
         pts, cell = pts[keep], (iy * cols + ix)[keep]
         zn = (pts[:, 2] - z0) / (z1 - z0)
@@ -117,12 +144,21 @@ def rasterize_points(points: list[Tensor], cfg: BEVConfig, origins: Tensor | Non
         feats = torch.stack(
             [occupied.float(), count.log1p() * _LOG_COUNT_SCALE, zmax, zmean, zmin, imean, imax], dim=0
         )
-        feats = feats.view(NUM_RASTER_FEATURES, rows, cols)
+        parts = [feats.view(NUM_RASTER_FEATURES, rows, cols)]
+        lag = pts[:, TIME_LAG_COLUMN] if has_lag else torch.zeros_like(zn)
         if cfg.visibility:
             origin = origins[b].to(pts) if origins is not None else pts.new_zeros(3)
-            vis = visibility_raster(every, origin, cfg, occupied.view(rows, cols))
-            feats = torch.cat([feats, vis])
-        out.append(feats)
+            seen_now = pts.new_zeros(n).index_add_(0, cell, (lag == 0).float()) > 0
+            parts.append(visibility_raster(every, origin, cfg, seen_now.view(rows, cols)))
+        if cfg.sweep_features:
+            lag_mean = pts.new_zeros(n).index_add_(0, cell, lag / SWEEP_LAG_SCALE) / denom
+            current = pts.new_zeros(n).index_add_(0, cell, (lag == 0).float()) / denom
+            parts.append(torch.stack([lag_mean, current]).view(NUM_SWEEP_FEATURES, rows, cols))
+        if cfg.subcell:
+            off_x = pts.new_zeros(n).index_add_(0, cell, 2 * (fx[keep] - ix[keep] - 0.5)) / denom
+            off_y = pts.new_zeros(n).index_add_(0, cell, 2 * (fy[keep] - iy[keep] - 0.5)) / denom
+            parts.append(torch.stack([off_x, off_y]).view(NUM_SUBCELL_FEATURES, rows, cols))
+        out.append(torch.cat(parts) if len(parts) > 1 else parts[0])
     return torch.stack(out)
 
 

@@ -25,6 +25,7 @@ import numpy as np
 from ..core.classes import DETECTION_NAMES, category_to_detection_name
 from ..core.constants import US_PER_S
 from ..core.ego import driving_command
+from ..core.errors import BeyondSightError
 from ..core.geometry import NDArrayFloat, quaternion_to_yaw, se3_inverse, se3_matrix, transform_points
 from ..nuscenes.reader import annotation_velocities, load_nuscenes, load_splits
 from .cameras import CameraView, ImageAug, keyframe_views, load_views
@@ -74,6 +75,9 @@ class _Scene:
     lidar_to_ego: NDArrayFloat  # (K, 4, 4)
     ann_rows: list[np.ndarray]  # per keyframe: rows into the annotation arrays
     views: list[list[CameraView]]  # per keyframe: the six cameras (camera input only)
+    sweeps: list[
+        list[tuple[str, NDArrayFloat, int]]
+    ]  # per keyframe: earlier sweeps (file, sensor -> global, t)
 
 
 #: the driving command of an ego future (kept under this name for the training code)
@@ -91,9 +95,14 @@ class SceneDataset:
         point_range: tuple[float, ...] = (-51.2, -51.2, -3.0, 51.2, 51.2, 5.0),
         observability_aware: bool = True,
         image_size: tuple[int, int] | None = None,
+        lidar_sweeps: int = 1,
     ) -> None:
         """``image_size`` (H, W): load the six camera images at that size (`cameras`) instead of
-        the LiDAR points."""
+        the LiDAR points. ``lidar_sweeps``: aggregate the keyframe's LiDAR sweep and the
+        ``lidar_sweeps - 1`` sweeps before it (`aggregate_sweeps`)."""
+        if type(lidar_sweeps) is not int or lidar_sweeps < 1:
+            raise BeyondSightError(f"bev.lidar_sweeps must be an integer >= 1, got {lidar_sweeps!r}")
+        self.lidar_sweeps = lidar_sweeps
         self.dataroot = Path(dataroot)
         self.image_size = tuple(image_size) if image_size is not None else None
         self.version = version
@@ -102,8 +111,6 @@ class SceneDataset:
         nusc = load_nuscenes(self.dataroot, version)
         splits = load_splits(self.dataroot, version)
         if split not in splits:
-            from ..core.errors import BeyondSightError
-
             raise BeyondSightError(f"{version} has no split {split!r} (it has {sorted(splits)})")
         wanted = set(splits[split])
         anns = nusc.sample_annotation
@@ -129,7 +136,7 @@ class SceneDataset:
         for sc in nusc.scene:
             if sc["name"] not in wanted:
                 continue
-            toks, ts, files, ego, l2e, rows, views = [], [], [], [], [], [], []
+            toks, ts, files, ego, l2e, rows, views, sweeps = [], [], [], [], [], [], [], []
             tok = sc["first_sample_token"]
             while tok:
                 s = nusc.get("sample", tok)
@@ -145,9 +152,12 @@ class SceneDataset:
                 rows.append(r[self.label[r] >= 0] if len(r) else r)
                 if self.image_size is not None:
                     views.append(keyframe_views(nusc, s, se3_inverse(ego[-1]), self.dataroot))
+                sweeps.append(previous_sweeps(nusc, sd, lidar_sweeps - 1, self.dataroot))
                 tok = s["next"]
             self.scenes.append(
-                _Scene(sc["name"], toks, np.array(ts), files, np.array(ego), np.array(l2e), rows, views)
+                _Scene(
+                    sc["name"], toks, np.array(ts), files, np.array(ego), np.array(l2e), rows, views, sweeps
+                )
             )
         # the next annotation of the same instance at each later keyframe, for futures
         self._ann_at = {}
@@ -179,6 +189,8 @@ class SceneDataset:
         else:  # points: sensor -> ego, cropped
             raw = np.fromfile(sc.lidar_files[k], dtype=np.float32).reshape(-1, 5)
         pts = np.concatenate([transform_points(sc.lidar_to_ego[k], raw[:, :3]), raw[:, 3:]], axis=1)
+        if self.lidar_sweeps > 1 and self.image_size is None:
+            pts = aggregate_sweeps(pts, sc.sweeps[k] if sensors else [], to_ego, sc.timestamps[k])
         x0, y0, z0, x1, y1, z1 = self.point_range
         keep = (
             (pts[:, 0] >= x0)
@@ -254,3 +266,42 @@ class SceneDataset:
         else:
             yaw_rate = 0.0
         return np.array([v[0], v[1], a[0], a[1], yaw_rate, np.hypot(*v)])
+
+
+def previous_sweeps(
+    nusc: object, keyframe_sd: dict, n: int, dataroot: Path
+) -> list[tuple[str, NDArrayFloat, int]]:
+    """Up to ``n`` LiDAR sweeps before a keyframe's sample_data, newest first, following ``prev``
+    as the devkit's `LidarPointCloud.from_file_multisweep` does (non-keyframe sweeps and earlier
+    keyframes alike; fewer at the start of a scene): (file, sensor -> global (4, 4), timestamp)."""
+    out = []
+    sd = keyframe_sd
+    while len(out) < n and sd["prev"]:
+        sd = nusc.get("sample_data", sd["prev"])  # type: ignore[attr-defined]
+        pose = nusc.get("ego_pose", sd["ego_pose_token"])  # type: ignore[attr-defined]
+        cs = nusc.get("calibrated_sensor", sd["calibrated_sensor_token"])  # type: ignore[attr-defined]
+        to_global = se3_matrix(pose["translation"], pose["rotation"]) @ se3_matrix(
+            cs["translation"], cs["rotation"]
+        )
+        out.append((str(dataroot / sd["filename"]), to_global, int(sd["timestamp"])))
+    return out
+
+
+def aggregate_sweeps(
+    keyframe_points: NDArrayFloat,
+    sweeps: list[tuple[str, NDArrayFloat, int]],
+    global_to_ego: NDArrayFloat,
+    timestamp: int,
+) -> NDArrayFloat:
+    """The keyframe's points (P, 5) in its ego frame and those of earlier ``sweeps`` moved into the
+    same frame (ego-motion compensation through the global frame: a static point keeps its place, a
+    moving actor leaves a trail), each with a sixth column, its time lag before the keyframe in
+    seconds (0 for the keyframe's own points), the nuScenes practice (CenterPoint, mmdet3d's
+    ``LoadPointsFromMultiSweeps``). Observability stays defined by the keyframe sweep alone."""
+    parts = [np.column_stack([keyframe_points, np.zeros(len(keyframe_points))])]
+    for path, to_global, t in sweeps:
+        raw = np.fromfile(path, dtype=np.float32).reshape(-1, 5)
+        xyz = transform_points(global_to_ego @ to_global, raw[:, :3])
+        lag = np.full(len(raw), (timestamp - t) / US_PER_S)
+        parts.append(np.column_stack([xyz, raw[:, 3:], lag]))
+    return np.concatenate(parts, axis=0)

@@ -112,6 +112,11 @@ def camera_input_size(model_cfg) -> tuple[int, int] | None:
     return tuple(model_cfg.camera.image_size) if model_cfg.input == "camera" else None
 
 
+def lidar_sweeps(model_cfg) -> int:
+    """LiDAR sweeps per keyframe a model reads (1 for a camera model)."""
+    return model_cfg.bev.lidar_sweeps if model_cfg.input == "lidar" and model_cfg.bev is not None else 1
+
+
 def _image_aug(ds: SceneDataset, seed: int, epoch: int, scene: int):
     """The camera augmentation of one scene in one epoch: one draw for the whole stream, so the
     frames of a sequence agree (SparseDrive); None for LiDAR input."""
@@ -240,7 +245,7 @@ def train(
     model = build_model(cfg.preset, **model_kwargs)
     aware = switches["temporal_prior"] or switches["posterior_fusion"]
     ds = SceneDataset(dataroot, version, cfg.split, model.cfg.point_cloud_range, observability_aware=aware,
-                      image_size=camera_input_size(model.cfg))  # fmt: skip
+                      image_size=camera_input_size(model.cfg), lidar_sweeps=lidar_sweeps(model.cfg))  # fmt: skip
     if not ds.scenes:
         raise BeyondSightError(f"{version} split {cfg.split!r} has no scenes")
     lengths = ds.scene_lengths()

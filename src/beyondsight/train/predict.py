@@ -21,7 +21,7 @@ from ..core.errors import BeyondSightError
 from ..core.geometry import yaw_to_quaternion
 from ..core.io import write_text_atomic
 from .dataset import Frame, SceneDataset
-from .loop import ABLATIONS, camera_input_size, collate, load_model, resolve_device
+from .loop import ABLATIONS, camera_input_size, collate, lidar_sweeps, load_model, resolve_device
 
 
 def _attribute(name: str, speed: float) -> str:
@@ -97,7 +97,7 @@ def predict(
     model, cfg = load_model(checkpoint, device)
     aware = ABLATIONS[cfg["ablation"]]["temporal_prior"]
     ds = SceneDataset(dataroot, version, split, model.cfg.point_cloud_range, observability_aware=aware,
-                      image_size=camera_input_size(model.cfg))  # fmt: skip
+                      image_size=camera_input_size(model.cfg), lidar_sweeps=lidar_sweeps(model.cfg))  # fmt: skip
     results: dict[str, list[dict]] = {}
     plans: dict[str, list[list[float]]] = {}
     order = list(range(len(ds.scenes)))
