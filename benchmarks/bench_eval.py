@@ -4,15 +4,19 @@ Input: S scenes (default 50; nuScenes val has 150) of 40 keyframes (2,000 sample
 trajectories as JSON lists take ~2 GB at 150 scenes); per scene 40 actors
 moving at constant velocity (a quarter unobservable, with an occlusion duration), each with its
 12-step future; predictions are noisy copies (85 %) with track ids and 6-mode trajectories, plus
-clutter, and one plan per sample. Timed: loading and validation, then each part as `evaluate` runs
-it. Tracking (the devkit's `TrackingEvaluation`, py-motmetrics underneath) is timed on the first
-``--tracking-scenes`` scenes only (default 10) and scaled linearly to S in the table.
+clutter, and one plan per sample. Timed: loading and validation (`inputs.load_inputs`, every
+optional field), then each part as `evaluate` runs it. Tracking is timed twice: the fast engine
+(`clear_mot`, the default) on all S scenes, and the devkit engine (`TrackingEvaluation`,
+py-motmetrics underneath) on the first ``--tracking-scenes`` scenes only (default 10), scaled
+linearly to S in the table.
 
 Usage: ``python benchmarks/bench_eval.py [--scenes 50] [--tracking-scenes 10]``.
 
 Last run (2026-12-13, x86_64, 2 cores, Python 3.11.7, ``--scenes 50 --tracking-scenes 1``; 2,000
 samples, 80,000 GT boxes, 107,983 predictions): load + validate 2.1 s, detection 0.20 s, occlusion
-0.28 s, motion 2.6 s, planning 1.3 s, tracking (devkit) ~144 s scaled from one scene.
+0.28 s, motion 2.6 s, planning 1.3 s, tracking (devkit) ~144 s scaled from one scene (before the
+typed loader and the fast tracking engine; `benchmarks/README.md` has the fast engine's measured
+speed on the demo's outputs).
 """
 
 from __future__ import annotations

@@ -1,6 +1,7 @@
 """The prev/next chains of a version's sample, sample_data and sample_annotation tables (steps 4 and 5
 of `validator`): mutual links, strictly increasing time, one owner (scene / sensor / instance) per
-chain, and one chain per owner whose length and ends are what the owner record says.
+chain, sweeps between their sample's neighbours, and one chain per owner whose length and ends are
+what the owner record says.
 
 Vectorised over record indices: a constant number of NumPy passes, whatever the table size.
 """
@@ -131,3 +132,66 @@ def check_owners(
                 field,
                 f"is {owners[g][field]} but its {table} chain {where} at {records[want[g]]['token']}",
             )
+
+
+def check_sample_data_samples(
+    sds: list[dict],
+    sd_next: np.ndarray,
+    sd_time: np.ndarray,
+    sd_sensor: np.ndarray,
+    sample_index: dict[str, int],
+    s_prev: np.ndarray,
+    s_next: np.ndarray,
+    s_scene: np.ndarray,
+    sample_ts: np.ndarray,
+    channels: list[str],
+) -> None:
+    """How sample_data records (keyframes and sweeps) relate to their samples (step 4, vectorised)."""
+    n = len(sds)
+    if n == 0:
+        return
+    sd_sample = np.fromiter((sample_index[r["sample_token"]] for r in sds), np.int64, n)
+    key = np.fromiter((r["is_key_frame"] for r in sds), bool, n)
+    scene = s_scene[sd_sample]
+    has_next = sd_next >= 0
+    nxt = np.where(has_next, sd_next, 0)
+    bad = has_next & (scene[nxt] != scene)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        other = sds[sd_next[k]]
+        raise record_error(
+            "sample_data",
+            sds[k]["token"],
+            "next",
+            f"chain mixes scenes: points to {other['token']} of sample {other['sample_token']} in "
+            f"another scene than this record's sample {sds[k]['sample_token']}",
+        )
+    # a sweep lies strictly between its sample's neighbours in time
+    prev_s, next_s = s_prev[sd_sample], s_next[sd_sample]
+    lo = np.where(prev_s >= 0, sample_ts[np.maximum(prev_s, 0)], np.iinfo(np.int64).min)
+    hi = np.where(next_s >= 0, sample_ts[np.maximum(next_s, 0)], np.iinfo(np.int64).max)
+    bad = ~key & ((sd_time <= lo) | (sd_time >= hi))
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        raise record_error(
+            "sample_data",
+            sds[k]["token"],
+            "sample_token",
+            f"non-key-frame at t={int(sd_time[k])} is not between the samples before and after its "
+            f"sample {sds[k]['sample_token']} (t={int(sample_ts[sd_sample[k]])}): a sweep belongs to "
+            "the sample nearest in time",
+        )
+    # one key-frame sample_data per sample and sensor (the devkit's `sample['data']` keeps one)
+    n_sensor = len(channels)
+    kf = np.flatnonzero(key)
+    pair = sd_sample[kf] * n_sensor + sd_sensor[kf]
+    order = np.argsort(pair, kind="stable")
+    dup = np.flatnonzero(pair[order][1:] == pair[order][:-1])
+    if dup.size:
+        k = int(kf[order[dup[0] + 1]])
+        raise record_error(
+            "sample_data",
+            sds[k]["token"],
+            "is_key_frame",
+            f"a second key-frame {channels[sd_sensor[k]]} sample_data for sample {sds[k]['sample_token']}",
+        )

@@ -35,7 +35,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..core.io import is_json_real
-from .chains import check_chain, check_owners, link_indices
+from .chains import check_chain, check_owners, check_sample_data_samples, link_indices
 from .schema import OPTIONAL_ON_READ, REQUIRED_FIELDS, TABLE_NAMES, VersionError, record_error
 
 Tables = dict[str, list[dict]]
@@ -270,69 +270,6 @@ def _vector_column(tables: Tables, table: str, field: str, width: int, kind: str
             )
 
 
-def _check_sample_data_samples(
-    sds: list[dict],
-    sd_next: np.ndarray,
-    sd_time: np.ndarray,
-    sd_sensor: np.ndarray,
-    sample_index: dict[str, int],
-    s_prev: np.ndarray,
-    s_next: np.ndarray,
-    s_scene: np.ndarray,
-    sample_ts: np.ndarray,
-    channels: list[str],
-) -> None:
-    """How sample_data records (keyframes and sweeps) relate to their samples (step 4, vectorised)."""
-    n = len(sds)
-    if n == 0:
-        return
-    sd_sample = np.fromiter((sample_index[r["sample_token"]] for r in sds), np.int64, n)
-    key = np.fromiter((r["is_key_frame"] for r in sds), bool, n)
-    scene = s_scene[sd_sample]
-    has_next = sd_next >= 0
-    nxt = np.where(has_next, sd_next, 0)
-    bad = has_next & (scene[nxt] != scene)
-    if bad.any():
-        k = int(np.flatnonzero(bad)[0])
-        other = sds[sd_next[k]]
-        raise record_error(
-            "sample_data",
-            sds[k]["token"],
-            "next",
-            f"chain mixes scenes: points to {other['token']} of sample {other['sample_token']} in "
-            f"another scene than this record's sample {sds[k]['sample_token']}",
-        )
-    # a sweep lies strictly between its sample's neighbours in time
-    prev_s, next_s = s_prev[sd_sample], s_next[sd_sample]
-    lo = np.where(prev_s >= 0, sample_ts[np.maximum(prev_s, 0)], np.iinfo(np.int64).min)
-    hi = np.where(next_s >= 0, sample_ts[np.maximum(next_s, 0)], np.iinfo(np.int64).max)
-    bad = ~key & ((sd_time <= lo) | (sd_time >= hi))
-    if bad.any():
-        k = int(np.flatnonzero(bad)[0])
-        raise record_error(
-            "sample_data",
-            sds[k]["token"],
-            "sample_token",
-            f"non-key-frame at t={int(sd_time[k])} is not between the samples before and after its "
-            f"sample {sds[k]['sample_token']} (t={int(sample_ts[sd_sample[k]])}): a sweep belongs to "
-            "the sample nearest in time",
-        )
-    # one key-frame sample_data per sample and sensor (the devkit's `sample['data']` keeps one)
-    n_sensor = len(channels)
-    kf = np.flatnonzero(key)
-    pair = sd_sample[kf] * n_sensor + sd_sensor[kf]
-    order = np.argsort(pair, kind="stable")
-    dup = np.flatnonzero(pair[order][1:] == pair[order][:-1])
-    if dup.size:
-        k = int(kf[order[dup[0] + 1]])
-        raise record_error(
-            "sample_data",
-            sds[k]["token"],
-            "is_key_frame",
-            f"a second key-frame {channels[sd_sensor[k]]} sample_data for sample {sds[k]['sample_token']}",
-        )
-
-
 def validate_tables(tables: Tables) -> None:
     """Raise `VersionError` on the first problem that would make ``tables`` an invalid version.
 
@@ -393,7 +330,7 @@ def validate_tables(tables: Tables) -> None:
         sensor_tokens,
     )
 
-    _check_sample_data_samples(
+    check_sample_data_samples(
         sds,
         link_indices(sds, index["sample_data"], "next"),
         ints[("sample_data", "timestamp")],
