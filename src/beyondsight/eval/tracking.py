@@ -49,7 +49,7 @@ import numpy.typing as npt
 
 from beyondsight.core.classes import DETECTION_NAMES, TRACKING_NAMES
 from beyondsight.core.types import NDArrayInt
-from beyondsight.eval.clear_mot import evaluate_tracks
+from beyondsight.eval.clear_mot import SUMMARY_METRICS, evaluate_tracks
 from beyondsight.eval.filters import devkit_filter
 from beyondsight.eval.inputs import EvalInputError, GroundTruth, PredBoxes
 from beyondsight.eval.timeline import Timeline
@@ -57,25 +57,7 @@ from beyondsight.eval.track_arrays import Tracks, make_tracks
 
 TRACKING_SUBSETS: Final[tuple[str, ...]] = ("nuscenes", "all")
 #: overall metrics kept in metrics.json (the devkit's `TrackingMetrics.serialize` keys).
-TRACKING_METRICS: Final[tuple[str, ...]] = (
-    "amota",
-    "amotp",
-    "recall",
-    "motar",
-    "gt",
-    "mota",
-    "motp",
-    "mt",
-    "ml",
-    "faf",
-    "tp",
-    "fp",
-    "fn",
-    "ids",
-    "frag",
-    "tid",
-    "lgd",
-)
+TRACKING_METRICS: Final[tuple[str, ...]] = SUMMARY_METRICS
 #: `evaluate_tracking` engines: the array re-implementation (default) and the devkit itself.
 TRACKING_ENGINES: Final[tuple[str, ...]] = ("fast", "devkit")
 #: the devkit's tracking classes (sorted, as its config orders them) and each detection class's
