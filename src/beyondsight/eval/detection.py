@@ -249,9 +249,9 @@ class _SlotMatcher:
         self.pair_pred, self.pair_gt, self.pair_dist = pair_pred, pair_gt, pair_dist
         self.n_p, self.n_g, self.n_slots = len(f.pi), len(f.gi), n_slots
 
-    def within(self, th: float, tol: NDArrayFloat | None) -> NDArrayBool:
-        """Pairs closer than ``th`` plus the box's tolerance (strict)."""
-        return self.pair_dist < th if tol is None else self.pair_dist < th + tol[self.pair_gt]
+    def within(self, th: float, pair_tol: NDArrayFloat | None) -> NDArrayBool:
+        """Pairs closer than ``th`` plus the box's tolerance ``pair_tol`` (per pair; strict)."""
+        return self.pair_dist < th if pair_tol is None else self.pair_dist < th + pair_tol
 
     def pairs(self, masks: list[tuple[int, NDArrayBool]]) -> tuple[Any, Any, Any]:
         """The slot-encoded pairs selected by ``(slot, mask over the candidate pairs)``."""
@@ -295,14 +295,15 @@ def _match_targets(
     masks, oks = [], []
     for si, s in enumerate(target):
         t_max = 0.0 if tol[s] is None or not target[s].any() else float(tol[s][target[s]].max())
+        pair_tol = None if tol[s] is None else tol[s][sm.pair_gt]
         for k, th in enumerate(ths):
             slot = si * len(ths) + k
             if paper:  # every box of G that could be nearer than an admissible one; ok = admissible
                 look = target[s][sm.pair_gt] & (sm.pair_dist < th + t_max)
                 masks.append((slot, look))
-                oks.append(sm.within(th, tol[s])[look])
+                oks.append(sm.within(th, pair_tol)[look])
             else:
-                masks.append((slot, target[s][sm.pair_gt] & sm.within(th, tol[s])))
+                masks.append((slot, target[s][sm.pair_gt] & sm.within(th, pair_tol)))
     pp, pg, pd = sm.pairs(masks)
     return sm.match(pp, pg, pd, np.concatenate(oks) if paper and oks else None)
 
@@ -329,7 +330,8 @@ def _match_ignores(
                 near = ign[sm.pair_gt] & (sm.pair_dist < th) & free_pred
                 ignored[slot * sm.n_p + sm.pair_pred[near]] = True
             else:
-                masks.append((slot, ign[sm.pair_gt] & sm.within(th, tol[s]) & free_pred))
+                pair_tol = None if tol[s] is None else tol[s][sm.pair_gt]
+                masks.append((slot, ign[sm.pair_gt] & sm.within(th, pair_tol) & free_pred))
     if paper:
         return ignored
     pp, pg, pd = sm.pairs(masks)

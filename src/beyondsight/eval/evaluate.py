@@ -27,7 +27,6 @@ from typing import Any
 
 import numpy as np
 
-from beyondsight.core.classes import DETECTION_NAMES
 from beyondsight.eval.detection import (
     DEFAULT_IGNORE_RULE,
     SUBSETS,
@@ -41,7 +40,7 @@ from beyondsight.eval.motion import MOTION_CLASSES, MOTION_SUBSETS, evaluate_mot
 from beyondsight.eval.occlusion import BUCKETS, evaluate_occlusion
 from beyondsight.eval.planning import HORIZONS, PLANNING_SUBSETS, evaluate_planning
 from beyondsight.eval.tolerance_apply import gt_tolerance, normalize_tolerance
-from beyondsight.eval.tracking import TRACKING_ENGINES, TRACKING_NAMES, evaluate_tracking
+from beyondsight.eval.tracking import TRACKING_ENGINES, evaluate_tracking, is_tracking_class
 
 EVAL_SUBSETS: tuple[str, ...] = ("high-occlusion",)
 
@@ -138,9 +137,8 @@ def _meta(inputs: EvalInputs, subset: str | None, ignore_rule: str, coefficients
 def _untracked(p: PredBoxes) -> int:
     """Predicted boxes of a tracking class without a ``tracking_id``: left out of the tracking
     metrics, so the number is reported rather than silently dropped."""
-    tracking_cls = np.array([n in TRACKING_NAMES for n in DETECTION_NAMES])
     missing = np.array([t is None for t in p.tracking_id], dtype=bool)
-    return int(np.count_nonzero(missing & tracking_cls[p.detection_class])) if len(missing) else 0
+    return int(np.count_nonzero(missing & is_tracking_class(p.detection_class))) if len(missing) else 0
 
 
 # --------------------------------------------------------------------------------------------------

@@ -68,6 +68,11 @@ _TRACKING_LABEL: Final[NDArrayInt] = np.array(
 )
 
 
+def is_tracking_class(detection_class: NDArrayInt) -> npt.NDArray[np.bool_]:
+    """(N,) whether each detection class index is one of the 7 tracking classes."""
+    return _TRACKING_LABEL[detection_class] >= 0
+
+
 def _devkit_config() -> Any:
     from nuscenes.eval.common.config import config_factory
 
@@ -168,7 +173,11 @@ def run_devkit_tracking(
                 metrics = _evaluate_counted(ev, devkit_evaluate, progress)
         finally:
             devkit_algo.create_motmetrics = devkit_create
-    summary = metrics.serialize()
+    return _kept(metrics.serialize())
+
+
+def _kept(summary: Mapping[str, Any]) -> dict[str, Any]:
+    """The overall `TRACKING_METRICS` and the per-class ``label_metrics`` of a devkit-shaped summary."""
     out = {m: summary[m] for m in TRACKING_METRICS}
     out["label_metrics"] = summary["label_metrics"]
     return out
@@ -228,10 +237,7 @@ def _array_tracks(
 
 def _fast_summary(gt: Tracks, pred: Tracks, progress: Any) -> dict[str, Any]:
     """`run_devkit_tracking`'s result from array tracks, by `clear_mot`."""
-    summary = evaluate_tracks(gt, pred, _CLASS_NAMES, progress)
-    out = {m: summary[m] for m in TRACKING_METRICS}
-    out["label_metrics"] = summary["label_metrics"]
-    return out
+    return _kept(evaluate_tracks(gt, pred, _CLASS_NAMES, progress))
 
 
 def evaluate_tracking(
@@ -258,7 +264,6 @@ def evaluate_tracking(
     if engine not in TRACKING_ENGINES:
         raise ValueError(f"unknown tracking engine {engine!r}; known: {', '.join(TRACKING_ENGINES)}")
     timeline: Timeline = gt.require("timeline", "tracking")
-    track_ids, tracking_scores = preds.tracking_id, preds.tracking_score
     if engine == "devkit":
         _devkit_config()  # sets the devkit's global TRACKING_NAMES that `TrackingBox` checks
     b = gt.boxes
@@ -268,14 +273,13 @@ def evaluate_tracking(
             f"gt: sample {gt.sample_tokens[int(b.sample[i])]!r} box {int(b.index_in_sample[i])}: "
             "field 'instance_token': missing (needed for tracking)"
         )
-    tracking_cls = np.array([n in TRACKING_NAMES for n in DETECTION_NAMES])
-    has_id = np.array([t is not None for t in track_ids], dtype=bool)
+    has_id = np.array([t is not None for t in preds.tracking_id], dtype=bool)
     p_keep = np.flatnonzero(
-        devkit_filter(preds, gt.bike_racks) & tracking_cls[preds.detection_class] & has_id
+        devkit_filter(preds, gt.bike_racks) & is_tracking_class(preds.detection_class) & has_id
     )
-    scores = tracking_scores
-    p_ids = [str(track_ids[i]) for i in p_keep]
-    g_base = devkit_filter(b, gt.bike_racks) & tracking_cls[b.detection_class]
+    scores = preds.tracking_score
+    p_ids = preds.tracking_id[p_keep].tolist()
+    g_base = devkit_filter(b, gt.bike_racks) & is_tracking_class(b.detection_class)
     out: dict[str, dict[str, Any]] = {}
     bar = progress_bar(len(subsets) * len(TRACKING_NAMES), "tracking", "class", progress)
     if engine == "fast":

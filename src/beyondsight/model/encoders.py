@@ -146,14 +146,14 @@ def rasterize_points(points: list[Tensor], cfg: BEVConfig, origins: Tensor | Non
         )
         parts = [feats.view(NUM_RASTER_FEATURES, rows, cols)]
         lag = pts[:, TIME_LAG_COLUMN] if has_lag else torch.zeros_like(zn)
+        # the keyframe sweep's points per cell (all of them without a lag column)
+        count_now = pts.new_zeros(n).index_add_(0, cell, (lag == 0).float()) if has_lag else count
         if cfg.visibility:
             origin = origins[b].to(pts) if origins is not None else pts.new_zeros(3)
-            seen_now = pts.new_zeros(n).index_add_(0, cell, (lag == 0).float()) > 0
-            parts.append(visibility_raster(every, origin, cfg, seen_now.view(rows, cols)))
+            parts.append(visibility_raster(every, origin, cfg, (count_now > 0).view(rows, cols)))
         if cfg.sweep_features:
             lag_mean = pts.new_zeros(n).index_add_(0, cell, lag / SWEEP_LAG_SCALE) / denom
-            current = pts.new_zeros(n).index_add_(0, cell, (lag == 0).float()) / denom
-            parts.append(torch.stack([lag_mean, current]).view(NUM_SWEEP_FEATURES, rows, cols))
+            parts.append(torch.stack([lag_mean, count_now / denom]).view(NUM_SWEEP_FEATURES, rows, cols))
         if cfg.subcell:
             off_x = pts.new_zeros(n).index_add_(0, cell, 2 * (fx[keep] - ix[keep] - 0.5)) / denom
             off_y = pts.new_zeros(n).index_add_(0, cell, 2 * (fy[keep] - iy[keep] - 0.5)) / denom

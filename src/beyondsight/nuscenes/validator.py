@@ -319,11 +319,12 @@ def validate_tables(tables: Tables) -> None:
         else np.zeros(0, dtype=np.int64)
     )
     sensor_tokens = [r["token"] for r in tables["sensor"]]
+    sd_next = link_indices(sds, index["sample_data"], "next")
     check_chain(
         "sample_data",
         sds,
         link_indices(sds, index["sample_data"], "prev"),
-        link_indices(sds, index["sample_data"], "next"),
+        sd_next,
         ints[("sample_data", "timestamp")],
         sd_sensor,
         "sensor",
@@ -332,7 +333,7 @@ def validate_tables(tables: Tables) -> None:
 
     check_sample_data_samples(
         sds,
-        link_indices(sds, index["sample_data"], "next"),
+        sd_next,
         ints[("sample_data", "timestamp")],
         sd_sensor,
         index["sample"],

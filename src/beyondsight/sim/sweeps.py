@@ -33,8 +33,8 @@ from ..core.geometry import yaw_to_quaternion
 SWEEP_STREAM: Final[int] = 0x5EE95
 #: sweeps a detector aggregates in the statistic (the keyframe and the ones before it).
 AGGREGATED_SWEEPS: Final[int] = 5
-#: keyframe-hidden boxes are also counted within this BEV distance (m) of the ego.
-HIDDEN_NEAR_M: Final[float] = 50.0
+#: keyframe-hidden boxes (and the realism counters) look within this BEV distance (m) of the ego.
+NEAR_EGO_M: Final[float] = 50.0
 #: the points-per-car statistic looks at cars this far (m, BEV) from the ego.
 CAR_RANGE_M: Final[tuple[float, float]] = (35.0, 55.0)
 CAR_CATEGORY: Final[str] = "vehicle.car"
@@ -146,7 +146,7 @@ def sweep_counters(
     box = in_scene & truth_actor[None, :] & has_prev
     hidden = box & (lidar_pts == 0)
     hit = hidden & (before > 0)
-    near = dist <= HIDDEN_NEAR_M
+    near = dist <= NEAR_EGO_M
     occluded = near & (visible == 0.0)
     lo, hi = CAR_RANGE_M
     car = box & is_car[None, :] & (dist >= lo) & (dist <= hi) & (n_before >= AGGREGATED_SWEEPS - 1)[:, None]
@@ -166,6 +166,11 @@ def sweep_counters(
     return counters, dists
 
 
+def share(counters: dict, a: str, b: str) -> float:
+    """``counters[a] / counters[b]``, 0 when there is no ``b``."""
+    return counters[a] / counters[b] if counters.get(b) else 0.0
+
+
 def sweep_stats(counters: dict[str, int], dists: dict[str, list[int]]) -> dict[str, float]:
     """The sweep figures of ``sim_stats.json`` from the summed counters and joined distributions.
 
@@ -173,7 +178,7 @@ def sweep_stats(counters: dict[str, int], dists: dict[str, list[int]]) -> dict[s
     of them (``all``: most cars that far are parked and hidden, so that median is mostly 0)."""
 
     def frac(a: str, b: str) -> float:
-        return counters[a] / counters[b] if counters.get(b) else 0.0
+        return share(counters, a, b)
 
     kf = np.asarray(dists.get("car_35_55m_points_keyframe", []), dtype=np.int64)
     five = np.asarray(dists.get("car_35_55m_points_5_sweeps", []), dtype=np.int64)

@@ -17,9 +17,10 @@ from ..core.classes import category_to_detection_name
 from ..core.constants import LIDAR_MOUNT
 from ..core.geometry import yaw_to_quaternion
 from ..nuscenes import schema
+from ..nuscenes.writer import link_chain
 from .actors import Actors
 from .radar import RADAR_CHANNELS, RADAR_MOUNTS
-from .sweeps import CAR_CATEGORY, SweepLog, interleave, sweep_counters, sweep_stats
+from .sweeps import CAR_CATEGORY, NEAR_EGO_M, SweepLog, interleave, share, sweep_counters, sweep_stats
 from .world import Town
 
 #: the LiDAR's nuScenes channel (the only sensor with sample_data).
@@ -27,8 +28,6 @@ LIDAR_CHANNEL: Final[str] = "LIDAR_TOP"
 #: speeds (m/s) above which a pedestrian is ``pedestrian.moving`` and a vehicle ``vehicle.moving``.
 PEDESTRIAN_MOVING_SPEED: Final[float] = 0.3
 VEHICLE_MOVING_SPEED: Final[float] = 0.5
-#: the realism counters look at actors within this distance (m) of the ego.
-NEAR_EGO_M: Final[float] = 50.0
 
 
 @dataclass
@@ -73,12 +72,6 @@ def sensor_tables() -> tuple[list[dict], list[dict]]:
             }
         )
     return sensors, calibs
-
-
-def _link(records: list[dict]) -> None:
-    for k, r in enumerate(records):
-        r["prev"] = records[k - 1]["token"] if k > 0 else ""
-        r["next"] = records[k + 1]["token"] if k + 1 < len(records) else ""
 
 
 def scene_tables(
@@ -129,8 +122,8 @@ def scene_tables(
             sample_data, ego_poses, sweeps, [r["token"] for r in samples], lidar_calib,
             lambda s: mk("sample_data", seed, name, LIDAR_CHANNEL, sweeps.after[s], sweeps.timestamps[s]),
         )  # fmt: skip
-    _link(samples)
-    _link(sample_data)
+    link_chain(samples)
+    link_chain(sample_data)
 
     instances, annotations, truth = [], [], []
     speed = np.hypot(vel[..., 0], vel[..., 1])
@@ -162,7 +155,7 @@ def scene_tables(
                     "num_radar_pts": int(radar_pts[k, i]),
                 }
             )
-        _link(recs)
+        link_chain(recs)
         annotations += recs
         instances.append(
             {
@@ -278,7 +271,7 @@ def realism_stats(
     run cast intermediate sweeps, the sweep figures of `sweeps.sweep_stats` after them)."""
 
     def frac(a: str, b: str) -> float:
-        return counters[a] / counters[b] if counters.get(b) else 0.0
+        return share(counters, a, b)
 
     return {
         "hidden_fraction_near_seen": frac("near_seen_hidden", "near_seen"),
