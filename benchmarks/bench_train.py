@@ -4,7 +4,7 @@ For each (ablation, stage, batch size) it runs ``--warmup`` steps and then times
 steady-state steps of the real training step (`train.loop`'s: frames from `SceneDataset`, `collate`,
 forward, `model.loss`, backward, gradient clipping, AdamW), one intra-op thread, on simulated data
 (a small data root simulated and extended into a temp folder, or ``--dataroot`` with a permanence
-version). Reported per configuration:
+version; a batch of B needs B training scenes, one stream each). Reported per configuration:
 
 - wall per step and samples per second (per core: one thread);
 - the split into data (frames + collate), forward (per top-level module, by forward hooks), loss
@@ -15,7 +15,7 @@ version). Reported per configuration:
 - with ``--profile``, the top operators of one step by self CPU time (`torch.profiler`).
 
 Usage: ``python benchmarks/bench_train.py [--dataroot D] [--ablations baseline beyondsight]
-[--batch 2 4] [--steps 8] [--warmup 3] [--profile]``.
+[--batch 2 8] [--steps 8] [--warmup 3] [--profile]``.
 """
 
 from __future__ import annotations
@@ -45,6 +45,14 @@ from beyondsight.train.loop import (
     with_assignment,
 )
 
+try:
+    from beyondsight.train.loop import adamw
+except ImportError:  # commits before the fused optimizer: the "before" side of a before / after run
+
+    def adamw(model: nn.Module, lr: float, mult: float, wd: float) -> torch.optim.AdamW:
+        return torch.optim.AdamW(param_groups(model, lr, mult, wd), lr=lr, weight_decay=wd)
+
+
 VERSION = "v1.0-sim-permanence"
 
 
@@ -63,7 +71,8 @@ def make_data(root: Path) -> Path:
     from beyondsight.permanence.extend import extend
     from beyondsight.sim.simulate import SimConfig, simulate
 
-    simulate(root, scenes=4, seed=0, config=SimConfig(n_keyframes=20), workers=1)
+    # 11 scenes: 8 training scenes, one stream each for batches up to 8
+    simulate(root, scenes=11, seed=0, config=SimConfig(n_keyframes=12), workers=1)
     extend(root, "v1.0-sim", workers=1)
     return root
 
@@ -107,7 +116,7 @@ def run(
     torch.manual_seed(0)
     model = build_model("sim-small", **(ABLATIONS[ablation] | model_overrides(DEMO_OVERRIDES)))
     model.train()
-    opt = torch.optim.AdamW(param_groups(model, 4e-4, 0.5, 1e-3), lr=4e-4, weight_decay=1e-3)
+    opt = adamw(model, 4e-4, 0.5, 1e-3)
     timers = Timers()
     hook_modules(model, timers)
     original_match = bs_module.match
@@ -117,10 +126,16 @@ def run(
             return original_match(*a, **k)
 
     bs_module.match = timed_match
+    if batch > len(ds.scene_lengths()):
+        raise SystemExit(
+            f"batch {batch} needs at least {batch} training scenes (one stream each), the data root "
+            f"has {len(ds.scene_lengths())}: pass a larger --dataroot"
+        )
     schedule = stream_schedule(ds.scene_lengths(), batch, 0, 0)
     temporal = None
     flops = None
     top = ""
+    step_times: list[float] = []
     try:
         for i in range(warmup + steps + (1 if profile else 0)):
             timers.on = warmup <= i < warmup + steps  # the profiled step (last) is not timed
@@ -156,10 +171,12 @@ def run(
             if prof is not None:
                 top = prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=15)
             if timers.on:
-                timers.t["step"] += time.perf_counter() - t0
+                step_times.append(time.perf_counter() - t0)
+                timers.t["step"] += step_times[-1]
     finally:
         bs_module.match = original_match
-    return {"timers": dict(timers.t), "flops": flops, "top": top, "steps": steps, "batch": batch}
+    median = sorted(step_times)[len(step_times) // 2]
+    return {"timers": dict(timers.t), "flops": flops, "top": top, "steps": steps, "median": median}
 
 
 def main() -> None:
@@ -169,7 +186,7 @@ def main() -> None:
     )
     ap.add_argument("--ablations", nargs="+", default=["baseline", "beyondsight"])
     ap.add_argument("--stages", nargs="+", type=int, default=[1, 2])
-    ap.add_argument("--batch", nargs="+", type=int, default=[2, 4])
+    ap.add_argument("--batch", nargs="+", type=int, default=[2, 8])
     ap.add_argument("--steps", type=int, default=8)
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--profile", action="store_true", help="print the top operators of one step")
@@ -197,11 +214,11 @@ def main() -> None:
                 for batch in args.batch:
                     r = run(ds, ablation, stage, batch, args.steps, args.warmup, args.profile)
                     t, n = r["timers"], r["steps"]
-                    step = t["step"] / n
+                    step = r["median"]  # robust to a stray slow step
                     per_sample = r["flops"] / batch if r["flops"] else None
                     achieved = (r["flops"] / step / 1e9) if r["flops"] else None
-                    print(f"\n## {ablation}, stage {stage}, batch {batch}: {step:.3f} s/step, "
-                          f"{batch / step:.2f} samples/s per core")  # fmt: skip
+                    print(f"\n## {ablation}, stage {stage}, batch {batch}: {step:.3f} s/step (median; "
+                          f"mean {t['step'] / n:.3f}), {batch / step:.2f} samples/s per core")  # fmt: skip
                     if per_sample:
                         frac = f", {achieved / peak:.1%} of peak" if peak else ""
                         print(f"model FLOPs {per_sample / 1e9:.2f} GFLOP/sample (forward + backward); achieved "

@@ -187,3 +187,54 @@ def test_visibility_uses_the_keyframe_rays_only() -> None:
     sl = slice(NUM_RASTER_FEATURES, NUM_RASTER_FEATURES + 2)
     torch.testing.assert_close(a[sl], b[sl])
     assert b[0][_cell(3.0, 0.2)] == 1 and b[NUM_RASTER_FEATURES][_cell(3.0, 0.2)] == 1
+
+
+def test_the_lateral_matmul_equals_the_1x1_convolution_with_its_gradients() -> None:
+    from beyondsight.model.encoders import pointwise_channels_last
+
+    torch.manual_seed(0)
+    conv = torch.nn.Conv2d(5, 7, 1).double()
+    x = torch.randn(2, 5, 6, 9, dtype=torch.float64, requires_grad=True)
+    got, want = pointwise_channels_last(conv, x).permute(0, 3, 1, 2), conv(x)
+    torch.testing.assert_close(got, want)
+    assert got.is_contiguous(memory_format=torch.channels_last)
+    up = torch.randn_like(want)
+    inputs = (x, conv.weight, conv.bias)
+    for a, e in zip(torch.autograd.grad(got, inputs, up), torch.autograd.grad(want, inputs, up), strict=True):
+        torch.testing.assert_close(a, e)
+
+
+def test_the_channels_last_upsampling_is_nearest_interpolation_with_its_gradient() -> None:
+    import torch.nn.functional as F
+
+    from beyondsight.model.encoders import upsample_nearest_channels_last
+
+    torch.manual_seed(0)
+    for size in ((8, 10), (7, 9)):  # the exact 2x of (4, 5) and a ratio that is not
+        x = torch.randn(2, 4, 5, 3, dtype=torch.float64, requires_grad=True)
+        got = upsample_nearest_channels_last(x, size)
+        want = F.interpolate(x.permute(0, 3, 1, 2), size=size, mode="nearest").permute(0, 2, 3, 1)
+        torch.testing.assert_close(got, want, rtol=0, atol=0)
+        up = torch.randn_like(want)
+        (g_got,) = torch.autograd.grad(got, x, up)
+        (g_want,) = torch.autograd.grad(want, x, up)
+        torch.testing.assert_close(g_got, g_want)
+
+
+def test_the_bev_encoder_is_the_conv_fpn_it_always_was() -> None:
+    """The matmul laterals and the channels-last top-down path give the maps of 1x1 convolutions
+    and ``F.interpolate``, as the committed checkpoints were trained with."""
+    import torch.nn.functional as F
+
+    torch.manual_seed(0)
+    enc = BEVEncoder(CFG, 32).double().eval()
+    raster = torch.randn(2, NUM_RASTER_FEATURES, 16, 16, dtype=torch.float64)
+    x, feats = raster, []
+    for stage in enc.stages:
+        x = stage(x)
+        feats.append(x)
+    want = [lat(f) for lat, f in zip(enc.lateral, feats, strict=True)]
+    for i in range(len(want) - 2, -1, -1):
+        want[i] = want[i] + F.interpolate(want[i + 1], size=want[i].shape[-2:], mode="nearest")
+    for got, ref in zip(enc.from_raster(raster), want, strict=True):
+        torch.testing.assert_close(got, ref)

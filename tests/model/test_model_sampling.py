@@ -116,3 +116,59 @@ def test_out_of_view_points_contribute_nothing_and_weights_softmax_over_views() 
     out = agg.aggregate(feats, agg.keypoints(feature, anchor), agg._weights(feature, feature, feats))
     # uniform weights over 2 views x 7 points; only the front view sees the box: 2.0 * 1/2
     torch.testing.assert_close(out[0, 0], torch.full((4,), 1.0, dtype=torch.float64))
+
+
+def _grid_sample_aggregate(
+    maps: list[torch.Tensor], grid: torch.Tensor, weights: torch.Tensor
+) -> torch.Tensor:
+    """The reference: ``F.grid_sample`` per view and level, then the per-group weighted sum."""
+    b, v, n, p, _ = grid.shape
+    g = weights.shape[2]
+    out = 0.0
+    for level, fmap in enumerate(maps):
+        fm = fmap if fmap.dim() == 5 else fmap[:, None]
+        c = fm.shape[2]
+        s = sample_level(fm.flatten(0, 1), grid.flatten(0, 1)).view(b, v, g, c // g, n, p)
+        w = weights[:, :, :, :, level].permute(0, 3, 2, 1, 4)[:, :, :, None]  # (B, V, G, 1, N, P)
+        out = out + (s * w).sum(dim=(1, 5))
+    return out.permute(0, 3, 1, 2)  # (B, N, G, C / G)
+
+
+def _random_case(views: int | None) -> tuple[list[torch.Tensor], torch.Tensor, torch.Tensor]:
+    gen = torch.Generator().manual_seed(3)
+    b, c, n, p, g = 2, 8, 5, 6, 2
+    shapes = [(9, 13), (5, 7), (3, 4)]
+    lead = (b,) if views is None else (b, views)
+    maps = [torch.randn(*lead, c, h, w, generator=gen, dtype=torch.float64) for h, w in shapes]
+    v = views or 1
+    # points inside, on the border and well outside every level
+    grid = torch.rand(b, v, n, p, 2, generator=gen, dtype=torch.float64) * 2.6 - 1.3
+    weights = torch.rand(b, n, g, v, len(shapes), p, generator=gen, dtype=torch.float64)
+    return [m.requires_grad_() for m in maps], grid.requires_grad_(), weights.requires_grad_()
+
+
+def test_bilinear_aggregate_equals_grid_sample_values_and_gradients() -> None:
+    from beyondsight.model.sampling import bilinear_aggregate, flatten_maps
+
+    for views in (None, 3):
+        maps, grid, weights = _random_case(views)
+        expected = _grid_sample_aggregate(maps, grid, weights)
+        got = bilinear_aggregate(flatten_maps(maps, views), grid, weights)
+        torch.testing.assert_close(got, expected, rtol=1e-12, atol=1e-12)
+        upstream = torch.randn_like(expected)
+        inputs = [*maps, grid, weights]
+        want = torch.autograd.grad(expected, inputs, upstream)
+        have = torch.autograd.grad(got, inputs, upstream)
+        for a, e in zip(have, want, strict=True):
+            torch.testing.assert_close(a, e, rtol=1e-10, atol=1e-10)
+
+
+def test_feature_set_flattens_its_maps_once() -> None:
+    maps, _, _ = _random_case(None)
+    feats = FeatureSet("bev", [m.detach() for m in maps], point_cloud_range=RANGE)
+    first = feats.flat()
+    assert feats.flat() is first
+    w = maps[1].shape[-1]
+    row = first.offsets[1] + 2 * w + 3  # sample 0, level 1, pixel (x=3, y=2)
+    torch.testing.assert_close(first.rows[row], maps[1][0, :, 2, 3].detach())
+    assert first.pixels == sum(m.shape[-1] * m.shape[-2] for m in maps)

@@ -226,3 +226,27 @@ def test_results_with_non_finite_values_are_refused(tmp_path: Path) -> None:
     with pytest.raises(BeyondSightError, match="NaN or infinite"):
         write_results({"meta": {}, "results": {"s": [{"translation": [float("nan"), 0.0, 0.0]}]}}, out)
     assert not out.exists() and not list(tmp_path.iterdir())
+
+
+def test_the_fused_optimizer_makes_the_update_of_the_reference_adamw() -> None:
+    from beyondsight.train.loop import adamw, param_groups
+
+    torch.manual_seed(0)
+    model = torch.nn.Sequential(torch.nn.Linear(6, 5), torch.nn.Linear(5, 3))
+    model.add_module("encoder", torch.nn.Linear(3, 2))  # the encoder group, at lr * mult
+    twin = torch.nn.Sequential(torch.nn.Linear(6, 5), torch.nn.Linear(5, 3))
+    twin.add_module("encoder", torch.nn.Linear(3, 2))
+    twin.load_state_dict(model.state_dict())
+    start = [p.detach().clone() for p in model.parameters()]
+    fused = adamw(model, 1e-2, 0.5, 1e-2)
+    reference = torch.optim.AdamW(param_groups(twin, 1e-2, 0.5, 1e-2), lr=1e-2, weight_decay=1e-2)
+    assert fused.param_groups[0]["lr"] == 5e-3
+    for step in range(5):
+        x = torch.randn(4, 6, generator=torch.Generator().manual_seed(step))
+        for net, opt in ((model, fused), (twin, reference)):
+            opt.zero_grad()
+            net(x).square().sum().backward()
+            opt.step()
+    for a, b in zip(model.parameters(), twin.parameters(), strict=True):
+        torch.testing.assert_close(a, b)
+    assert all(not torch.equal(a, s) for a, s in zip(model.parameters(), start, strict=True))

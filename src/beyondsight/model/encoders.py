@@ -202,10 +202,35 @@ class BEVEncoder(nn.Module):
         for stage in self.stages:
             x = stage(x)
             feats.append(x)
-        outs = [lat(f) for lat, f in zip(self.lateral, feats, strict=True)]
+        # pixels x channels (B, H, W, C) from here on: see `pointwise_channels_last`
+        outs = [pointwise_channels_last(lat, f) for lat, f in zip(self.lateral, feats, strict=True)]
         for i in range(len(outs) - 2, -1, -1):
-            outs[i] = outs[i] + F.interpolate(outs[i + 1], size=outs[i].shape[-2:], mode="nearest")
-        return outs
+            outs[i] = outs[i] + upsample_nearest_channels_last(outs[i + 1], outs[i].shape[1:3])
+        return [o.permute(0, 3, 1, 2) for o in outs]  # (B, C, H, W) in torch.channels_last format
+
+
+def pointwise_channels_last(conv: nn.Conv2d, x: Tensor) -> Tensor:
+    """``conv(x).permute(0, 2, 3, 1)`` for a 1x1 ``conv``: a matmul over the pixels, ``(B, H, W, C)``.
+
+    On a CPU a 1x1 ``Conv2d`` takes PyTorch's slow im2col path, and the deformable sampling
+    (`sampling.FeatureSet.flat`) wants channels-last rows anyway: this is the same linear map
+    without either copy, and its backward reduces contiguous rows.
+    """
+    return F.linear(x.permute(0, 2, 3, 1), conv.weight.flatten(1), conv.bias)
+
+
+def upsample_nearest_channels_last(x: Tensor, size: tuple[int, int] | torch.Size) -> Tensor:
+    """``F.interpolate(mode="nearest")`` of a ``(B, h, w, C)`` tensor to ``size`` (H, W), same values.
+
+    For the FPN's exact 2x step it is a broadcast copy (each pixel repeated 2 x 2) whose backward is
+    a sum over the repeats, contiguous in memory; ``F.interpolate``'s backward on channels-last
+    strides is a slow transposing copy on a CPU. Other ratios go through ``F.interpolate``.
+    """
+    b, h, w, c = x.shape
+    if tuple(size) == (2 * h, 2 * w):
+        return x[:, :, None, :, None].expand(b, h, 2, w, 2, c).reshape(b, 2 * h, 2 * w, c)
+    up = F.interpolate(x.permute(0, 3, 1, 2), size=tuple(size), mode="nearest")
+    return up.permute(0, 2, 3, 1)
 
 
 class Bottleneck(nn.Module):

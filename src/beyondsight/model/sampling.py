@@ -13,13 +13,19 @@ SparseDrive's ``DeformableFeatureAggregation`` (a CUDA op, with a pure-PyTorch f
 4. Bilinear sampling with ``align_corners=False`` (pixel centres at (i + 0.5) / size), zero padding;
    weighted sum per group, output projection, and the residual "cat" with the input feature (2D out).
 
-Sampling loops over levels only and never materialises a views x levels x points x channels tensor
-per query beyond one level, so the 6-camera, 900-query case fits a CPU.
+The sampling is ``F.grid_sample``'s bilinear rule written as one ``F.embedding_bag`` over all views
+and levels (`bilinear_aggregate`): the maps are flattened once per time step into channels-last
+rows (`FeatureSet.flat`, shared by every decoder layer), each keypoint becomes a bag of its four
+corner rows weighted by the bilinear weights, and the per-group weighted sum over views x levels x
+points is one batched matmul. On a CPU ``grid_sample``'s backward scatters single channels with a
+stride of a whole map; the bag's backward adds whole rows, which made a decoder layer's sampling
+about 3x faster (benchmarks/README.md). Same values and gradients to float rounding (tested
+against ``grid_sample``).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Final, Literal
 
 import torch
@@ -57,10 +63,51 @@ class FeatureSet:
     image_size: tuple[int, int] | None = None
     #: ``(B, 2, H, W)`` free and unknown space over ``point_cloud_range`` (`encoders.visibility_raster`)
     visibility: Tensor | None = None
+    _flat: FlatMaps | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def num_views(self) -> int:
         return 1 if self.kind == "bev" else int(self.maps[0].shape[1])
+
+    def flat(self) -> FlatMaps:
+        """The maps as channels-last rows (`flatten_maps`), computed once and shared by every layer."""
+        if self._flat is None:
+            self._flat = flatten_maps(self.maps, self.num_views if self.kind == "camera" else None)
+        return self._flat
+
+
+@dataclass(frozen=True)
+class FlatMaps:
+    """Every level of every view as one table of rows ``(B * V * S, C)``, ``S = sum_l h_l * w_l``.
+
+    Row ``(b * V + v) * S + offsets[l] + y * w_l + x`` holds the feature of pixel (x, y) of level
+    ``l`` of view ``v`` of sample ``b``; ``sizes (L, 2)`` are the levels' (w, h).
+    """
+
+    rows: Tensor
+    sizes: Tensor
+    offsets: Tensor
+    batch: int
+    views: int
+    pixels: int
+
+
+def flatten_maps(maps: list[Tensor], views: int | None) -> FlatMaps:
+    """`FlatMaps` of ``(B, C, h, w)`` maps (``views`` None) or ``(B, V, C, h, w)`` camera maps."""
+    b, c = maps[0].shape[0], maps[0].shape[-3]
+    v = views or 1
+    parts = [m.reshape(b * v, c, -1).transpose(1, 2) for m in maps]  # (B V, h w, C) views
+    shapes = [(int(m.shape[-1]), int(m.shape[-2])) for m in maps]
+    areas = torch.tensor([w * h for w, h in shapes])
+    offsets = torch.cumsum(areas, 0) - areas
+    return FlatMaps(
+        rows=torch.cat(parts, dim=1).reshape(-1, c),
+        sizes=maps[0].new_tensor(shapes),
+        offsets=offsets.to(maps[0].device),
+        batch=b,
+        views=v,
+        pixels=int(areas.sum()),
+    )
 
 
 def box_keypoints(anchor: Tensor, learned_scale: Tensor | None = None) -> Tensor:
@@ -107,6 +154,48 @@ def camera_grid(points: Tensor, lidar2img: Tensor, image_size: tuple[int, int]) 
 def sample_level(feature: Tensor, grid: Tensor) -> Tensor:
     """Bilinear samples ``(B', C, N, P)`` of ``feature (B', C, h, w)`` at ``grid (B', N, P, 2)``."""
     return F.grid_sample(feature, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+
+
+def bilinear_corners(flat: FlatMaps, grid: Tensor) -> tuple[Tensor, Tensor]:
+    """Row indices and weights ``(B, V, N, P, L, 4)`` of the four corners of every sample.
+
+    ``grid (B, V, N, P, 2)`` is normalised as for ``F.grid_sample`` (``align_corners=False``); a
+    corner outside its level gets weight 0 (zero padding) and row 0.
+    """
+    pix = ((grid[..., None, :] + 1.0) * flat.sizes - 1.0) * 0.5  # (B, V, N, P, L, 2) pixel coordinates
+    base = pix.floor()
+    frac = pix - base
+    x0, y0 = base[..., 0].long(), base[..., 1].long()
+    fx, fy = frac[..., 0], frac[..., 1]
+    xs = torch.stack([x0, x0 + 1, x0, x0 + 1], dim=-1)
+    ys = torch.stack([y0, y0, y0 + 1, y0 + 1], dim=-1)
+    weights = torch.stack([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy], dim=-1)
+    w_l, h_l = flat.sizes[:, 0, None].long(), flat.sizes[:, 1, None].long()
+    inside = (xs >= 0) & (xs < w_l) & (ys >= 0) & (ys < h_l)
+    b, v = grid.shape[:2]
+    view_start = torch.arange(b * v, device=grid.device).view(b, v, 1, 1, 1, 1) * flat.pixels
+    rows = view_start + flat.offsets[:, None] + ys * w_l + xs
+    return torch.where(inside, rows, 0), weights * inside.to(weights.dtype)
+
+
+def bilinear_aggregate(flat: FlatMaps, grid: Tensor, weights: Tensor) -> Tensor:
+    """``(B, N, G, C / G)``: per group, the ``weights (B, N, G, V, L, P)``-weighted sum of the
+    bilinear samples of every level of every view at ``grid (B, V, N, P, 2)``.
+
+    Hand-written because no library op does it on a CPU: it is ``grid_sample`` per level followed by a
+    weighted sum, computed as one ``embedding_bag`` (a bag of 4 corner rows per sample) and one matmul.
+    """
+    b, v, n, p, _ = grid.shape
+    g, levels = weights.shape[2], weights.shape[4]
+    c = flat.rows.shape[1]
+    rows, corner_w = bilinear_corners(flat, grid)
+    order = (0, 2, 1, 4, 3, 5)  # bags ordered (b, n, v, l, p), as the weights
+    rows = rows.permute(order).reshape(-1, 4)
+    corner_w = corner_w.permute(order).reshape(-1, 4)
+    samples = F.embedding_bag(rows, flat.rows, per_sample_weights=corner_w, mode="sum")
+    samples = samples.view(b * n, v * levels * p, g, c // g).transpose(1, 2)  # (B N, G, V L P, C / G)
+    out = torch.matmul(weights.reshape(b * n, g, 1, v * levels * p), samples)
+    return out.view(b, n, g, c // g)
 
 
 class DeformableAggregation(nn.Module):
@@ -163,8 +252,7 @@ class DeformableAggregation(nn.Module):
 
     def aggregate(self, feats: FeatureSet, keypoints: Tensor, weights: Tensor) -> Tensor:
         """Weighted sum ``(B, N, D)`` of the features sampled at ``keypoints (B, N, P, 3)``."""
-        b, n, p, _ = keypoints.shape
-        g = self.num_groups
+        b, n = keypoints.shape[:2]
         if feats.kind == "bev":
             assert feats.point_cloud_range is not None
             grid, valid = bev_grid(keypoints, feats.point_cloud_range)
@@ -172,18 +260,9 @@ class DeformableAggregation(nn.Module):
         else:
             assert feats.lidar2img is not None and feats.image_size is not None
             grid, valid = camera_grid(keypoints, feats.lidar2img, feats.image_size)
-        v = grid.shape[1]
         # out-of-view points contribute nothing: zero their (already softmaxed) weights
         w = weights * valid.permute(0, 2, 1, 3)[:, :, None, :, None, :].to(weights.dtype)
-        out = keypoints.new_zeros(b, g, self.embed_dims // g, n)
-        flat_grid = grid.reshape(b * v, n, p, 2)
-        w = w.permute(0, 3, 4, 2, 1, 5)[:, :, :, :, None]  # (B, V, L, G, 1, N, P)
-        for level, fmap in enumerate(feats.maps):
-            fm = fmap if feats.kind == "camera" else fmap[:, None]
-            c, hh, ww = fm.shape[-3:]
-            sampled = sample_level(fm.reshape(b * v, c, hh, ww), flat_grid).view(b, v, g, c // g, n, p)
-            out = out + (sampled * w[:, :, level]).sum(dim=(1, 5))  # no permuted copy of the samples
-        return out.permute(0, 3, 1, 2).reshape(b, n, self.embed_dims)
+        return bilinear_aggregate(feats.flat(), grid, w).reshape(b, n, self.embed_dims)
 
     def forward(self, feature: Tensor, anchor: Tensor, anchor_embed: Tensor, feats: FeatureSet) -> Tensor:
         """``(B, N, 2D)``: cat(aggregated, input feature), SparseDrive's residual mode "cat"."""
