@@ -6,7 +6,9 @@ forward, `model.loss`, backward, gradient clipping, AdamW), one intra-op thread,
 (a small data root simulated and extended into a temp folder, or ``--dataroot`` with a permanence
 version; a batch of B needs B training scenes, one stream each). Reported per configuration:
 
-- wall per step and samples per second (per core: one thread);
+- wall per step (the median and the fastest of the timed steps) and samples per second (per core:
+  one thread), with glibc's malloc tuned as `train` tunes it (`core.allocator`) unless
+  ``--default-allocator``;
 - the split into data (frames + collate), forward (per top-level module, by forward hooks), loss
   (of which Hungarian matching: the `losses.match` calls), backward and optimizer;
 - the model's FLOPs per sample (forward + backward, `torch.utils.flop_counter.FlopCounterMode` on a
@@ -15,7 +17,7 @@ version; a batch of B needs B training scenes, one stream each). Reported per co
 - with ``--profile``, the top operators of one step by self CPU time (`torch.profiler`).
 
 Usage: ``python benchmarks/bench_train.py [--dataroot D] [--ablations baseline beyondsight]
-[--batch 2 8] [--steps 8] [--warmup 3] [--profile]``.
+[--batch 2 8] [--steps 8] [--warmup 3] [--profile] [--default-allocator]``.
 """
 
 from __future__ import annotations
@@ -51,6 +53,14 @@ except ImportError:  # commits before the fused optimizer: the "before" side of 
 
     def adamw(model: nn.Module, lr: float, mult: float, wd: float) -> torch.optim.AdamW:
         return torch.optim.AdamW(param_groups(model, lr, mult, wd), lr=lr, weight_decay=wd)
+
+
+try:
+    from beyondsight.core.allocator import keep_freed_memory
+except ImportError:  # commits before the allocator tuning: glibc's defaults, as they trained
+
+    def keep_freed_memory() -> bool:
+        return False
 
 
 VERSION = "v1.0-sim-permanence"
@@ -176,7 +186,8 @@ def run(
     finally:
         bs_module.match = original_match
     median = sorted(step_times)[len(step_times) // 2]
-    return {"timers": dict(timers.t), "flops": flops, "top": top, "steps": steps, "median": median}
+    return {"timers": dict(timers.t), "flops": flops, "top": top, "steps": steps, "median": median,
+            "min": min(step_times)}  # fmt: skip
 
 
 def main() -> None:
@@ -191,17 +202,24 @@ def main() -> None:
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--profile", action="store_true", help="print the top operators of one step")
     ap.add_argument(
+        "--default-allocator",
+        action="store_true",
+        help="leave glibc's malloc as it is (training tunes it: core.allocator)",
+    )
+    ap.add_argument(
         "--peak-gflops", type=float, default=None, help="one core's fp32 peak (default: MHz x 32)"
     )
     args = ap.parse_args()
     if args.warmup < 1:
         ap.error("--warmup must be at least 1 (the FLOPs are counted on the last warm-up step)")
     torch.set_num_threads(1)
+    tuned = False if args.default_allocator else keep_freed_memory()
     cpu, mhz = cpu_name_and_mhz()
     peak = args.peak_gflops or (mhz * 32 / 1000 if mhz else None)
     peak_text = f"{peak:.0f} GFLOP/s" if peak else "unknown"
     print(f"machine: {cpu}, {os.cpu_count()} cores, one thread, torch {torch.__version__}; "
-          f"fp32 peak per core {peak_text} ({mhz:.0f} MHz x 32 FLOP/cycle)")  # fmt: skip
+          f"fp32 peak per core {peak_text} ({mhz:.0f} MHz x 32 FLOP/cycle); malloc "
+          f"{'tuned (core.allocator)' if tuned else 'as glibc ships it'}")  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(args.dataroot) if args.dataroot else make_data(Path(tmp) / "data")
         for ablation in args.ablations:
@@ -218,7 +236,7 @@ def main() -> None:
                     per_sample = r["flops"] / batch if r["flops"] else None
                     achieved = (r["flops"] / step / 1e9) if r["flops"] else None
                     print(f"\n## {ablation}, stage {stage}, batch {batch}: {step:.3f} s/step (median; "
-                          f"mean {t['step'] / n:.3f}), {batch / step:.2f} samples/s per core")  # fmt: skip
+                          f"mean {t['step'] / n:.3f}, min {r['min']:.3f}), {batch / step:.2f} samples/s per core")  # fmt: skip
                     if per_sample:
                         frac = f", {achieved / peak:.1%} of peak" if peak else ""
                         print(f"model FLOPs {per_sample / 1e9:.2f} GFLOP/sample (forward + backward); achieved "

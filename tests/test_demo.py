@@ -149,7 +149,7 @@ def test_committed_checkpoint_only_for_its_annotations_and_model_revision(tmp_pa
 
 
 def test_demo_refuses_hours_of_training_unless_asked(tmp_path: Path) -> None:
-    from beyondsight.demo import DemoError, training_estimate
+    from beyondsight.demo import TRAIN_S_PER_STEP, DemoError, training_estimate
 
     data = tmp_path / "data"
     (data / "v1.0-sim").mkdir(parents=True)
@@ -159,6 +159,7 @@ def test_demo_refuses_hours_of_training_unless_asked(tmp_path: Path) -> None:
     )
     steps, seconds = training_estimate(data, "v1.0-sim", DemoConfig(), 6)
     # 30 scenes x 40 keyframes / batch 2 = 600 steps an epoch; 8 + 3 epochs; six models two at a time
-    assert steps == 6600 and seconds == pytest.approx(6600 * 0.8 * 3)
-    assert training_estimate(data, "v1.0-sim", DemoConfig(max_steps=60), 1) == (120, pytest.approx(96.0))
+    assert steps == 6600 and seconds == pytest.approx(6600 * TRAIN_S_PER_STEP * 3)
+    capped = training_estimate(data, "v1.0-sim", DemoConfig(max_steps=60), 1)
+    assert capped == (120, pytest.approx(120 * TRAIN_S_PER_STEP))
     assert issubclass(DemoError, ValueError)

@@ -173,8 +173,9 @@ class DemoError(BeyondSightError):
 
 
 #: measured cost of one sim-small training step of batch 2 on one CPU core, two trainings side by
-#: side (benchmarks/README.md "Training cost": 0.58-0.94 s/step over the committed rows' runs)
-TRAIN_S_PER_STEP = 0.8
+#: side on 2 cores: stage 1 0.70-0.91 s/step, stage 2 1.02-1.22 (two runs), weighted by the demo's
+#: 4,800 + 1,800 steps 0.89 (benchmarks/README.md "Training cost", 2026-12-17, AMD EPYC)
+TRAIN_S_PER_STEP = 0.9
 #: longer than this, the demo trains only when asked (``--allow-training`` or ``--retrain``)
 MAX_UNASKED_TRAINING_S = 30 * 60
 

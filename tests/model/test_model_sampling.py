@@ -168,7 +168,7 @@ def test_feature_set_flattens_its_maps_once() -> None:
     feats = FeatureSet("bev", [m.detach() for m in maps], point_cloud_range=RANGE)
     first = feats.flat()
     assert feats.flat() is first
-    w = maps[1].shape[-1]
-    row = first.offsets[1] + 2 * w + 3  # sample 0, level 1, pixel (x=3, y=2)
-    torch.testing.assert_close(first.rows[row], maps[1][0, :, 2, 3].detach())
-    assert first.pixels == sum(m.shape[-1] * m.shape[-2] for m in maps)
+    h, w = maps[1].shape[-2:]
+    row = first.starts[1] + 1 * h * w + 2 * w + 3  # sample 1, level 1, pixel (x=3, y=2)
+    torch.testing.assert_close(first.rows[row], maps[1][1, :, 2, 3].detach())
+    assert len(first.rows) == sum(m.shape[0] * m.shape[-1] * m.shape[-2] for m in maps)

@@ -222,15 +222,36 @@ def pointwise_channels_last(conv: nn.Conv2d, x: Tensor) -> Tensor:
 def upsample_nearest_channels_last(x: Tensor, size: tuple[int, int] | torch.Size) -> Tensor:
     """``F.interpolate(mode="nearest")`` of a ``(B, h, w, C)`` tensor to ``size`` (H, W), same values.
 
-    For the FPN's exact 2x step it is a broadcast copy (each pixel repeated 2 x 2) whose backward is
-    a sum over the repeats, contiguous in memory; ``F.interpolate``'s backward on channels-last
-    strides is a slow transposing copy on a CPU. Other ratios go through ``F.interpolate``.
+    For the FPN's exact 2x step it is a broadcast copy (each pixel repeated 2 x 2) with a backward of
+    two strided adds (`_Repeat2x`); ``F.interpolate``'s backward on channels-last strides is a slow
+    transposing copy on a CPU. Other ratios go through ``F.interpolate``.
     """
-    b, h, w, c = x.shape
+    h, w = x.shape[1:3]
     if tuple(size) == (2 * h, 2 * w):
-        return x[:, :, None, :, None].expand(b, h, 2, w, 2, c).reshape(b, 2 * h, 2 * w, c)
+        return _Repeat2x.apply(x)
     up = F.interpolate(x.permute(0, 3, 1, 2), size=tuple(size), mode="nearest")
     return up.permute(0, 2, 3, 1)
+
+
+class _Repeat2x(torch.autograd.Function):
+    """Each pixel of ``(B, h, w, C)`` repeated 2 x 2 -> ``(B, 2h, 2w, C)``.
+
+    Hand-written for its backward: autograd's for the broadcast (``expand`` + ``reshape``) is one
+    ``sum`` over two strided dimensions, which took 38 ms for a ``(2, 128, 128, 128)`` gradient on
+    a CPU core; the two adds of halves here take about 1 ms (benchmarks/README.md).
+    """
+
+    @staticmethod
+    def forward(ctx, x: Tensor) -> Tensor:
+        b, h, w, c = x.shape
+        return x[:, :, None, :, None].expand(b, h, 2, w, 2, c).reshape(b, 2 * h, 2 * w, c)
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> Tensor:
+        b, h2, w2, c = grad.shape
+        g = grad.reshape(b, h2 // 2, 2, w2 // 2, 2, c)
+        rows = g[:, :, 0] + g[:, :, 1]  # (B, h, w, 2, C)
+        return rows[:, :, :, 0] + rows[:, :, :, 1]
 
 
 class Bottleneck(nn.Module):

@@ -78,35 +78,34 @@ class FeatureSet:
 
 @dataclass(frozen=True)
 class FlatMaps:
-    """Every level of every view as one table of rows ``(B * V * S, C)``, ``S = sum_l h_l * w_l``.
+    """Every level of every view as one table of rows ``(L * B * V * (h_l w_l), C)``, level-major.
 
-    Row ``(b * V + v) * S + offsets[l] + y * w_l + x`` holds the feature of pixel (x, y) of level
-    ``l`` of view ``v`` of sample ``b``; ``sizes (L, 2)`` are the levels' (w, h).
+    Row ``starts[l] + (b * V + v) * h_l * w_l + y * w_l + x`` holds the feature of pixel (x, y) of
+    level ``l`` of view ``v`` of sample ``b``; ``sizes (L, 2)`` are the levels' (w, h). Level-major,
+    so that the gradient of each level's map is one contiguous block of the table's gradient: a
+    reduction over a strided block (the lateral's bias gradient) is about 15x slower on a CPU.
     """
 
     rows: Tensor
     sizes: Tensor
-    offsets: Tensor
+    starts: Tensor
     batch: int
     views: int
-    pixels: int
 
 
 def flatten_maps(maps: list[Tensor], views: int | None) -> FlatMaps:
     """`FlatMaps` of ``(B, C, h, w)`` maps (``views`` None) or ``(B, V, C, h, w)`` camera maps."""
     b, c = maps[0].shape[0], maps[0].shape[-3]
     v = views or 1
-    parts = [m.reshape(b * v, c, -1).transpose(1, 2) for m in maps]  # (B V, h w, C) views
+    parts = [m.reshape(b * v, c, -1).transpose(1, 2).reshape(-1, c) for m in maps]  # (B V h w, C)
     shapes = [(int(m.shape[-1]), int(m.shape[-2])) for m in maps]
-    areas = torch.tensor([w * h for w, h in shapes])
-    offsets = torch.cumsum(areas, 0) - areas
+    blocks = torch.tensor([len(p) for p in parts])
     return FlatMaps(
-        rows=torch.cat(parts, dim=1).reshape(-1, c),
+        rows=torch.cat(parts),
         sizes=maps[0].new_tensor(shapes),
-        offsets=offsets.to(maps[0].device),
+        starts=(torch.cumsum(blocks, 0) - blocks).to(maps[0].device),
         batch=b,
         views=v,
-        pixels=int(areas.sum()),
     )
 
 
@@ -173,8 +172,8 @@ def bilinear_corners(flat: FlatMaps, grid: Tensor) -> tuple[Tensor, Tensor]:
     w_l, h_l = flat.sizes[:, 0, None].long(), flat.sizes[:, 1, None].long()
     inside = (xs >= 0) & (xs < w_l) & (ys >= 0) & (ys < h_l)
     b, v = grid.shape[:2]
-    view_start = torch.arange(b * v, device=grid.device).view(b, v, 1, 1, 1, 1) * flat.pixels
-    rows = view_start + flat.offsets[:, None] + ys * w_l + xs
+    view = torch.arange(b * v, device=grid.device).view(b, v, 1, 1, 1, 1)
+    rows = flat.starts[:, None] + view * (w_l * h_l) + ys * w_l + xs
     return torch.where(inside, rows, 0), weights * inside.to(weights.dtype)
 
 
@@ -193,9 +192,12 @@ def bilinear_aggregate(flat: FlatMaps, grid: Tensor, weights: Tensor) -> Tensor:
     rows = rows.permute(order).reshape(-1, 4)
     corner_w = corner_w.permute(order).reshape(-1, 4)
     samples = F.embedding_bag(rows, flat.rows, per_sample_weights=corner_w, mode="sum")
-    samples = samples.view(b * n, v * levels * p, g, c // g).transpose(1, 2)  # (B N, G, V L P, C / G)
-    out = torch.matmul(weights.reshape(b * n, g, 1, v * levels * p), samples)
-    return out.view(b, n, g, c // g)
+    # every group's weights on every channel, then each group's own channels (the diagonal blocks):
+    # G x the FLOPs of the per-group sum, which are few, but no transposing copy of the samples
+    # in the forward or the backward (benchmarks/README.md)
+    full = torch.bmm(weights.reshape(b * n, g, v * levels * p), samples.view(b * n, v * levels * p, c))
+    out = torch.diagonal(full.view(b * n, g, g, c // g), dim1=1, dim2=2)  # (B N, C / G, G)
+    return out.transpose(1, 2).reshape(b, n, g, c // g)
 
 
 class DeformableAggregation(nn.Module):

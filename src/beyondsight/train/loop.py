@@ -222,6 +222,7 @@ def train(
     Under ``torchrun`` (``WORLD_SIZE`` > 1) it trains data-parallel: NCCL on CUDA, gloo on the CPU;
     whole scenes per rank, the same number of steps on every rank, only rank 0 writes.
     """
+    from ..core.allocator import keep_freed_memory
     from ..core.progress import progress_bar
     from ..model.config import preset as model_config
 
@@ -246,6 +247,7 @@ def train(
     # in OpenMP hand-offs than in arithmetic with more threads (benchmarks/README.md); use more cores
     # with more processes (torchrun) or trainings side by side
     torch.set_num_threads(cfg.threads or (torch.get_num_threads() if device.type == "cuda" else 1))
+    keep_freed_memory()  # no page faults on every step's large tensors (core.allocator)
     torch.manual_seed(cfg.seed)  # the same initial weights and anchors on every rank
     random.seed(cfg.seed)
 

@@ -87,6 +87,7 @@ def predict(
     progress: bool = False,
 ) -> dict:
     """Results of a checkpoint on a split, as the nuScenes submission dict (plus trajs and plans)."""
+    from ..core.allocator import keep_freed_memory
     from ..core.progress import progress_bar
 
     if batch_size < 1:
@@ -94,6 +95,7 @@ def predict(
     device = resolve_device(device)
     if device.type == "cpu":
         torch.set_num_threads(1)  # see `loop.train`: small ops, thread hand-offs dominate
+    keep_freed_memory()
     model, cfg = load_model(checkpoint, device)
     aware = ABLATIONS[cfg["ablation"]]["temporal_prior"]
     ds = SceneDataset(dataroot, version, split, model.cfg.point_cloud_range, observability_aware=aware,
