@@ -32,13 +32,23 @@ def add_simulate_command(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="also write the intermediate LiDAR sweeps (sweeps/LIDAR_TOP/, 4 per keyframe interval)",
     )
+    p.add_argument(
+        "--traffic",
+        choices=("default", "nuscenes"),
+        default="default",
+        help="class mix: the demo's (default), or one closer to nuScenes' (more pedestrians, buses, "
+        "motorcycles, cones and barriers; docs/simulator.md)",
+    )
     p.set_defaults(func=_run_simulate)
 
 
 def _run_simulate(args: argparse.Namespace) -> None:
+    from .sim.population import TRAFFIC_PRESETS
     from .sim.simulate import SimConfig, simulate
 
     t0 = time.perf_counter()
+    traffic = getattr(args, "traffic", "default")
+    config = SimConfig(lidar_sweeps=args.sweeps, traffic=TRAFFIC_PRESETS[traffic])
     path = simulate(
         args.out,
         args.version,
@@ -46,7 +56,7 @@ def _run_simulate(args: argparse.Namespace) -> None:
         args.seed,
         args.workers,
         args.overwrite,
-        config=SimConfig(lidar_sweeps=True) if args.sweeps else None,
+        config=config,
         progress=True,
     )
     stats = json.loads((path / "sim_stats.json").read_text())

@@ -17,19 +17,6 @@ from . import world as W
 from .actors import KIND_PEDESTRIAN, KIND_STATIC, KIND_VEHICLE, MEAN_SIZE, Actors
 from .paths import Path, PathSet, pedestrian_path, vehicle_path
 
-
-@dataclass(frozen=True)
-class TrafficConfig:
-    """How busy a town is. Counts are for the whole town; about a third is within sensor range."""
-
-    n_vehicles: int = 140
-    n_pedestrians: int = 220
-    standing_fraction: float = 0.25
-    parking_occupancy: tuple[float, float] = (0.25, 0.7)
-    work_zone_prob: float = 0.6
-    n_parked_bicycles: int = 12
-
-
 #: class mix of the moving vehicles (weights, normalised when drawn).
 MOVING_MIX: Final[dict[str, float]] = {
     "vehicle.car": 0.76,
@@ -39,6 +26,47 @@ MOVING_MIX: Final[dict[str, float]] = {
     "vehicle.motorcycle": 0.04,
     "vehicle.bicycle": 0.07,
 }
+#: work zones: how many curb sides get one ([lo, hi) draw), start (m) and length (m) of the zone.
+WORK_ZONES: Final[tuple[int, int]] = (1, 4)
+
+
+@dataclass(frozen=True)
+class TrafficConfig:
+    """How busy a town is. Counts are for the whole town; about a third is within sensor range.
+
+    The defaults make the demo's data; `NUSCENES_MIX` is the class mix closer to nuScenes'.
+    """
+
+    n_vehicles: int = 140
+    n_pedestrians: int = 220
+    standing_fraction: float = 0.25
+    parking_occupancy: tuple[float, float] = (0.25, 0.7)
+    work_zone_prob: float = 0.6
+    n_parked_bicycles: int = 12
+    #: (category, weight) of the moving vehicles
+    moving_mix: tuple[tuple[str, float], ...] = tuple(MOVING_MIX.items())
+    work_zones: tuple[int, int] = WORK_ZONES
+
+
+#: a class mix closer to nuScenes' (`simulate --traffic nuscenes`): instances per car within a
+#: factor 1.5 of nuScenes v1.0-mini's for every class it shares with it (docs/simulator.md "Class
+#: mix"). More pedestrians, buses and motorcycles than the default, and work zones on a tenth of the
+#: curb sides of every town, for cones and barriers, which nuScenes has about one per four cars of.
+NUSCENES_MIX: Final[TrafficConfig] = TrafficConfig(
+    n_pedestrians=290,
+    work_zone_prob=1.0,
+    work_zones=(10, 16),
+    moving_mix=(
+        ("vehicle.car", 0.55),
+        ("vehicle.truck", 0.05),
+        ("vehicle.bus.rigid", 0.14),
+        ("vehicle.construction", 0.01),
+        ("vehicle.motorcycle", 0.20),
+        ("vehicle.bicycle", 0.05),
+    ),
+)
+#: the traffic presets by name (`simulate --traffic`)
+TRAFFIC_PRESETS: Final[dict[str, TrafficConfig]] = {"default": TrafficConfig(), "nuscenes": NUSCENES_MIX}
 #: range (m/s) of the IDM desired speed per moving class.
 DESIRED_SPEED: Final[dict[str, tuple[float, float]]] = {
     "vehicle.car": (8.0, 14.0),
@@ -87,8 +115,7 @@ START_SPEED_FRAC: Final[tuple[float, float]] = (0.4, 1.0)
 PEDESTRIAN_ROUTE_M: Final[float] = 40.0
 WALK_SPEED: Final[tuple[float, float]] = (1.0, 1.6)
 
-#: work zones: how many curb sides get one ([lo, hi) draw), start (m) and length (m) of the zone.
-WORK_ZONES: Final[tuple[int, int]] = (1, 4)
+#: work zones: start (m) and length (m) of the zone.
 ZONE_START_M: Final[tuple[float, float]] = (0.0, 10.0)
 ZONE_LENGTH_M: Final[tuple[float, float]] = (20.0, 40.0)
 #: cones: spacing (m), offset (m) outside the lane edge, heading noise (rad).
@@ -222,7 +249,7 @@ def populate(
     tries = 0
     while len(b.rows) < 1 + cfg.n_vehicles and tries < SPAWN_TRIES_PER_VEHICLE * cfg.n_vehicles:
         tries += 1
-        cat = _draw(MOVING_MIX, rng)
+        cat = _draw(dict(cfg.moving_mix), rng)
         lane = 1 if cat == "vehicle.bicycle" else int(rng.integers(0, 2))
         i, j, d = int(rng.integers(0, n_x)), int(rng.integers(0, n_y)), int(rng.integers(0, 4))
         path = vehicle_path(town, rng, i, j, d, lane, rng.uniform(*VEHICLE_START_FRAC), VEHICLE_ROUTE_M)
@@ -251,7 +278,11 @@ def _place_parked(town: W.Town, rng: np.random.Generator, cfg: TrafficConfig, b:
     sides = list(W.curb_sides(town))
     zones = set()
     if rng.random() < cfg.work_zone_prob:
-        zones = set(rng.choice(len(sides), size=int(rng.integers(*WORK_ZONES)), replace=False).tolist())
+        zones = set(
+            rng.choice(
+                len(sides), size=min(int(rng.integers(*cfg.work_zones)), len(sides)), replace=False
+            ).tolist()
+        )
     for k, (axis, r, side, a0, a1) in enumerate(sides):
         # traffic on this side drives in the direction whose right-hand side it is
         heading = (0.0 if side < 0 else np.pi) if axis == 0 else (np.pi / 2 if side > 0 else -np.pi / 2)
