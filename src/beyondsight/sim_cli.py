@@ -34,7 +34,7 @@ def add_simulate_command(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--traffic",
-        choices=("default", "nuscenes"),
+        choices=("default", "nuscenes"),  # sim.population.TRAFFIC_PRESETS (not imported: a fast --help)
         default="default",
         help="class mix: the demo's (default), or one closer to nuScenes' (more pedestrians, buses, "
         "motorcycles, cones and barriers; docs/simulator.md)",
@@ -47,8 +47,7 @@ def _run_simulate(args: argparse.Namespace) -> None:
     from .sim.simulate import SimConfig, simulate
 
     t0 = time.perf_counter()
-    traffic = getattr(args, "traffic", "default")
-    config = SimConfig(lidar_sweeps=args.sweeps, traffic=TRAFFIC_PRESETS[traffic])
+    config = SimConfig(lidar_sweeps=args.sweeps, traffic=TRAFFIC_PRESETS[args.traffic])
     path = simulate(
         args.out,
         args.version,

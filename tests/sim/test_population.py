@@ -50,7 +50,11 @@ def test_simulate_traffic_nuscenes_writes_a_root_with_the_preset(tmp_path) -> No
     import io
     import json
 
-    from beyondsight.cli import main
+    from beyondsight.cli import build_parser, main
+
+    simulate = build_parser()._subparsers._group_actions[0].choices["simulate"]
+    (traffic,) = [a for a in simulate._actions if a.dest == "traffic"]
+    assert set(traffic.choices) == set(TRAFFIC_PRESETS)  # the CLI lists every preset, and no other
 
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
         for name in ("default", "nuscenes"):

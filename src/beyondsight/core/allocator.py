@@ -20,6 +20,7 @@ _M_TOP_PAD = -2
 _M_MMAP_THRESHOLD = -3
 #: glibc's largest mmap threshold on 64-bit (``HEAP_MAX_SIZE / 2``); larger values are refused.
 _MMAP_THRESHOLD_MAX = 32 * 1024 * 1024
+#: extra heap asked of the kernel at each growth, so a step's tensors do not grow it piece by piece
 _TOP_PAD = 256 * 1024 * 1024
 #: trim the heap only above 2 GiB free at its top (the largest value ``mallopt``'s int takes).
 _TRIM_THRESHOLD = 2**31 - 1

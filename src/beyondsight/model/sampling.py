@@ -20,7 +20,9 @@ corner rows weighted by the bilinear weights, and the per-group weighted sum ove
 points is one batched matmul. On a CPU ``grid_sample``'s backward scatters single channels with a
 stride of a whole map; the bag's backward adds whole rows, which made a decoder layer's sampling
 about 3x faster (benchmarks/README.md). Same values and gradients to float rounding (tested
-against ``grid_sample``).
+against ``grid_sample``). Memory: the samples of all views, levels and points are one
+``(B N V L P, C)`` tensor, as large as what autograd kept of the per-level samples before; without
+gradients (prediction) the peak is that tensor, L times the one level a per-level loop would hold.
 """
 
 from __future__ import annotations
@@ -89,8 +91,6 @@ class FlatMaps:
     rows: Tensor
     sizes: Tensor
     starts: Tensor
-    batch: int
-    views: int
 
 
 def flatten_maps(maps: list[Tensor], views: int | None) -> FlatMaps:
@@ -104,8 +104,6 @@ def flatten_maps(maps: list[Tensor], views: int | None) -> FlatMaps:
         rows=torch.cat(parts),
         sizes=maps[0].new_tensor(shapes),
         starts=(torch.cumsum(blocks, 0) - blocks).to(maps[0].device),
-        batch=b,
-        views=v,
     )
 
 

@@ -49,8 +49,8 @@ class TrafficConfig:
 
 
 #: a class mix closer to nuScenes' (`simulate --traffic nuscenes`): instances per car within a
-#: factor 1.5 of nuScenes v1.0-mini's for every class it shares with it (docs/simulator.md "Class
-#: mix"). More pedestrians, buses and motorcycles than the default, and work zones on a tenth of the
+#: factor 1.3 of nuScenes v1.0-mini's for every class it shares with it, measured on 16 scenes
+#: (docs/simulator.md "Class mix"). More pedestrians, buses and motorcycles than the default, and work zones on a tenth of the
 #: curb sides of every town, for cones and barriers, which nuScenes has about one per four cars of.
 NUSCENES_MIX: Final[TrafficConfig] = TrafficConfig(
     n_pedestrians=290,
