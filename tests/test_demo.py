@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,8 @@ from train_overrides import TINY
 @pytest.mark.slow
 def test_demo_quick_end_to_end(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     logs: list[str] = []
+    # every input option of issue 20 at once: the nuScenes-like mix, aggregated sweeps, the
+    # visibility raster and evidence, augmentation (the default path differs only in overrides)
     cfg = DemoConfig(
         scenes=3,
         n_keyframes=6,
@@ -23,11 +26,26 @@ def test_demo_quick_end_to_end(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) 
         stage2_epochs=1,
         model_overrides=TINY,
         ablations=("prior",),
+        traffic="nuscenes",
+        lidar_sweeps=2,
+        visibility=True,
+        augment=True,
     )
     report = demo(tmp_path / "w", cfg, retrain=True, log=logs.append)
     work = tmp_path / "w"
     assert report == work / "report.html"
+    assert any((work / "data" / "sweeps" / "LIDAR_TOP").iterdir())
+    trained = {
+        n: json.loads((work / n / "train_config.json").read_text()) for n in ("beyondsight", "ablation-prior")
+    }
+    assert (
+        trained["beyondsight"]["augment"] and trained["beyondsight"]["model_overrides"]["visibility_evidence"]
+    )
+    assert trained["ablation-prior"]["model_overrides"]["bev"] == TINY["bev"] | {
+        "lidar_sweeps": 2, "sweep_features": True, "visibility": True}  # fmt: skip
+    assert "visibility_evidence" not in trained["ablation-prior"]["model_overrides"]  # no fusion decoder
     page = report.read_text()
+    assert "the last 2 sweeps aggregated" in page and "the nuscenes class mix" in page
     for title in ("Open-loop planning", "Observability-conditioned (unobs)", "Label quality", "Adaptive matching",
                   "Object permanence by occlusion duration", "Ablation", "Upper bound on mAP_unobs"):  # fmt: skip
         assert title in page
@@ -51,12 +69,20 @@ def test_demo_quick_end_to_end(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) 
     demo(work, cfg, log=logs.append)
     assert not any(line.startswith(("[demo] simulate", "[demo] train")) for line in logs)
     assert "[demo] export-gt ..." in logs  # each stage is announced as it starts
+    # another configuration in the same work dir would score models on the wrong data: refused
+    from dataclasses import replace
+
+    from beyondsight.demo import DemoError
+
+    for other, why in ((replace(cfg, scenes=4), "scenes = 3 (asked: 4)"),
+                       (replace(cfg, traffic="default"), "traffic = nuscenes (asked: default)")):  # fmt: skip
+        with pytest.raises(DemoError, match=re.escape(f"simulated with {why}")):
+            demo(work, other, log=logs.append)
 
     # the same data in a new work dir, with training priced at hours: the demo stops and says why
     import shutil
 
     import beyondsight.demo as demo_module
-    from beyondsight.demo import DemoError
 
     shutil.copytree(work / "data", tmp_path / "w2" / "data")
     monkeypatch.setattr(demo_module, "TRAIN_S_PER_STEP", 3600.0)
@@ -163,3 +189,90 @@ def test_demo_refuses_hours_of_training_unless_asked(tmp_path: Path) -> None:
     capped = training_estimate(data, "v1.0-sim", DemoConfig(max_steps=60), 1)
     assert capped == (120, pytest.approx(120 * TRAIN_S_PER_STEP))
     assert issubclass(DemoError, ValueError)
+
+
+def test_row_overrides_merge_the_input_switches() -> None:
+    from beyondsight.demo import DEMO_OVERRIDES
+
+    assert DemoConfig().overrides_for("baseline") == DEMO_OVERRIDES  # the committed checkpoints' key
+    cfg = DemoConfig(
+        lidar_sweeps=5, visibility=True, model_overrides=DEMO_OVERRIDES | {"bev": {"subcell": True}}
+    )
+    bev = {"lidar_sweeps": 5, "sweep_features": True, "visibility": True, "subcell": True}
+    assert cfg.overrides_for("beyondsight") == DEMO_OVERRIDES | {"bev": bev, "visibility_evidence": True}
+    assert cfg.overrides_for("prior-fusion")["visibility_evidence"]
+    for no_fusion in ("baseline", "prior"):
+        assert cfg.overrides_for(no_fusion) == DEMO_OVERRIDES | {"bev": bev}
+    # the user's own value wins, and the config's overrides are not changed in place
+    user = DemoConfig(lidar_sweeps=3, model_overrides={"bev": {"sweep_features": False}})
+    assert user.overrides_for("baseline")["bev"] == {"lidar_sweeps": 3, "sweep_features": False}
+    assert user.model_overrides == {"bev": {"sweep_features": False}}
+
+
+def test_committed_checkpoint_only_for_its_data_options(tmp_path: Path) -> None:
+    from beyondsight.demo import checkpoint_fit, checkpoint_meta
+
+    data = tmp_path / "data"
+    (data / "v").mkdir(parents=True)
+    (data / "v" / "sample_annotation.json").write_text(json.dumps(_annotations(50)))
+    ckpt = tmp_path / "c" / "model.pt"
+    ckpt.parent.mkdir()
+    cfg = DemoConfig()
+    tc = {"stage1_epochs": cfg.stage1_epochs, "stage2_epochs": cfg.stage2_epochs, "batch_size": cfg.batch_size,
+          "max_steps": cfg.max_steps, "model_overrides": cfg.overrides_for("beyondsight")}  # fmt: skip
+    meta = checkpoint_meta(cfg, data, "v", tc)
+    assert meta["traffic"] == "default" and meta["sweeps"] is False
+    # a checkpoint from before the options: made for the defaults
+    old = {k: v for k, v in meta.items() if k not in ("traffic", "sweeps")}
+    (ckpt.parent / "meta.json").write_text(json.dumps(old))
+    assert checkpoint_fit(ckpt, cfg, data, "v").ok
+    for other, why in ((DemoConfig(traffic="nuscenes"), "made for traffic = default"),
+                       (DemoConfig(augment=True), "another schedule"),
+                       (DemoConfig(visibility=True), "another schedule")):  # fmt: skip
+        fit = checkpoint_fit(ckpt, other, data, "v")
+        assert not fit.ok and why in fit.reason
+    big = DemoConfig(lidar_sweeps=5, augment=True)
+    tc_big = tc | {"model_overrides": big.overrides_for("beyondsight"), "augment": True}
+    (ckpt.parent / "meta.json").write_text(json.dumps(checkpoint_meta(big, data, "v", tc_big)))
+    assert checkpoint_fit(ckpt, big, data, "v").ok
+    assert not checkpoint_fit(ckpt, cfg, data, "v").ok
+
+
+def test_data_of_another_configuration_is_refused(tmp_path: Path) -> None:
+    from beyondsight.demo import SIM_VERSION, DemoError, check_data_key
+
+    data = tmp_path / "data"
+    (data / SIM_VERSION).mkdir(parents=True)
+    # a data root from before the key file: judged on its tables
+    (data / SIM_VERSION / "scene.json").write_text(json.dumps([{"nbr_samples": 40}] * 40))
+    check_data_key(data, DemoConfig())
+    with pytest.raises(DemoError, match=r"scenes = 40 \(asked: 160\).*another --work-dir"):
+        check_data_key(data, DemoConfig(scenes=160))
+    with pytest.raises(DemoError, match=r"sweeps = False \(asked: True\)"):
+        check_data_key(data, DemoConfig(lidar_sweeps=5))
+    (data / "demo_data.json").write_text(json.dumps(DemoConfig(traffic="nuscenes").data_key()))
+    check_data_key(data, DemoConfig(traffic="nuscenes"))
+    with pytest.raises(DemoError, match="traffic = nuscenes"):
+        check_data_key(data, DemoConfig())
+
+
+def test_demo_command_line_sets_the_configuration(monkeypatch: pytest.MonkeyPatch) -> None:
+    import beyondsight.demo as demo_module
+    from beyondsight.cli import main
+
+    seen = {}
+    monkeypatch.setattr(demo_module, "demo", lambda work, cfg, **kw: seen.update(cfg=cfg, **kw))
+    main(["demo", "--work-dir", "w", "--scenes", "160", "--traffic", "nuscenes", "--lidar-sweeps", "5",
+          "--visibility", "--augment", "--stage1-epochs", "3", "--model-override", 'bev={"subcell":true}'])  # fmt: skip
+    cfg = seen["cfg"]
+    assert (cfg.scenes, cfg.traffic, cfg.lidar_sweeps, cfg.visibility, cfg.augment) == (
+        160,
+        "nuscenes",
+        5,
+        True,
+        True,
+    )
+    assert (cfg.stage1_epochs, cfg.stage2_epochs) == (3.0, DemoConfig().stage2_epochs)
+    assert cfg.model_overrides == DemoConfig().model_overrides | {"bev": {"subcell": True}}
+    main(["demo", "--work-dir", "w", "--quick"])
+    assert seen["cfg"] == DemoConfig.quick()

@@ -261,6 +261,22 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
         help="comma-separated ablation rows besides the three models ('' for none; default: "
         "prior,prior-fusion,prior-fusion-unobs, none with --quick)",
     )
+    g = p.add_argument_group(
+        "data and models (any change from the defaults needs a new --work-dir and trains every row: "
+        "the committed checkpoints are for the default configuration)"
+    )
+    g.add_argument("--scenes", type=int, default=None, help="scenes to simulate (None: 40, 8 with --quick)")
+    g.add_argument("--traffic", choices=("default", "nuscenes"), default="default",  # sim.population.TRAFFIC_PRESETS
+                   help="class mix: the default, or one closer to nuScenes' (docs/simulator.md)")  # fmt: skip
+    g.add_argument("--lidar-sweeps", type=int, default=1, metavar="N",
+                   help="LiDAR sweeps per keyframe the models aggregate (> 1 also simulates the 10 Hz sweeps)")  # fmt: skip
+    g.add_argument("--visibility", action="store_true",
+                   help="the free / unknown visibility raster as input, and the fusion decoder's visibility evidence")  # fmt: skip
+    g.add_argument("--augment", action="store_true", help="scene-consistent augmentation in stage 1")
+    g.add_argument("--stage1-epochs", type=float, default=None, help="None: 8 (1 with --quick)")
+    g.add_argument("--stage2-epochs", type=float, default=None, help="None: 3 (0.5 with --quick)")
+    g.add_argument("--model-override", action="append", default=[], metavar="KEY=JSON",
+                   help="a further ModelConfig override for every row, e.g. 'bev={\"subcell\":true}' (repeatable)")  # fmt: skip
     p.set_defaults(func=_run_demo)
 
 
@@ -272,6 +288,20 @@ def _run_demo(args: argparse.Namespace) -> None:
     cfg = DemoConfig.quick() if args.quick else DemoConfig()
     if args.ablations is not None:
         cfg = replace(cfg, ablations=tuple(a for a in args.ablations.split(",") if a))
+    if args.lidar_sweeps < 1 or (args.scenes is not None and args.scenes < 2):
+        raise BeyondSightError(
+            "demo: --lidar-sweeps must be >= 1 and --scenes >= 2 (a train and a val split)"
+        )
+    given = {"scenes": args.scenes, "stage1_epochs": args.stage1_epochs, "stage2_epochs": args.stage2_epochs}
+    cfg = replace(
+        cfg,
+        **{k: v for k, v in given.items() if v is not None},
+        traffic=args.traffic,
+        lidar_sweeps=args.lidar_sweeps,
+        visibility=args.visibility,
+        augment=args.augment,
+        model_overrides=cfg.model_overrides | _overrides(args.model_override),
+    )
     demo(args.work_dir, cfg, retrain=args.retrain, allow_training=args.allow_training)
 
 

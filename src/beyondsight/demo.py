@@ -162,14 +162,69 @@ class DemoConfig:
     #: trainings run side by side (one thread each; the machine has 2 cores); models are scored
     #: side by side too, at most one per core
     parallel: int = 3
+    #: the simulator's class mix (`sim.population.TRAFFIC_PRESETS`): "nuscenes" is closer to nuScenes'
+    traffic: str = "default"
+    #: LiDAR sweeps per keyframe the models aggregate (> 1: the simulator writes the 10 Hz sweeps,
+    #: the models get ``bev.lidar_sweeps`` and its time-lag channels)
+    lidar_sweeps: int = 1
+    #: the free / unknown visibility raster as input to every row, and the fusion decoder's
+    #: per-box visibility evidence for the rows that have the fusion decoder
+    visibility: bool = False
+    #: scene-consistent yaw / mirror / scale augmentation in stage 1 (`train.augment`)
+    augment: bool = False
 
     @classmethod
     def quick(cls) -> DemoConfig:
         return cls(scenes=8, n_keyframes=20, stage1_epochs=1.0, stage2_epochs=0.5, max_steps=60, ablations=())
 
+    def data_key(self) -> dict:
+        """What defines the demo's simulated data (recorded beside it, checked before reuse)."""
+        return {"scenes": self.scenes, "seed": self.seed, "n_keyframes": self.n_keyframes,
+                "traffic": self.traffic, "sweeps": self.lidar_sweeps > 1}  # fmt: skip
+
+    def overrides_for(self, ablation: str) -> dict:
+        """The model overrides of one row: `model_overrides` with the input switches merged into
+        its ``bev`` entry; the visibility evidence only where the row has the fusion decoder."""
+        from .core.ablations import ABLATIONS
+
+        out = json.loads(json.dumps(self.model_overrides))  # a deep copy
+        bev = {}
+        if self.lidar_sweeps > 1:
+            bev |= {"lidar_sweeps": self.lidar_sweeps, "sweep_features": True}
+        if self.visibility:
+            bev["visibility"] = True
+            if ABLATIONS[ablation]["posterior_fusion"]:
+                out.setdefault("visibility_evidence", True)
+        if bev:
+            out["bev"] = bev | out.get("bev", {})
+        return out
+
 
 class DemoError(BeyondSightError):
     """The demo would do something the user has not asked for (hours of training)."""
+
+
+#: beside the demo's data: `DemoConfig.data_key` of the configuration that simulated it
+DATA_KEY_FILE = "demo_data.json"
+
+
+def check_data_key(data: Path, cfg: DemoConfig) -> None:
+    """Refuse a work dir whose data another configuration simulated (another scene count, class
+    mix, ...): its models and scores would silently be of other data. A data root from before the
+    key file is checked on what its tables show (scenes, keyframes, sweeps)."""
+    want = cfg.data_key()
+    key_path = data / DATA_KEY_FILE
+    if key_path.exists():
+        have = json.loads(key_path.read_text())
+    else:
+        scenes = json.loads((data / SIM_VERSION / "scene.json").read_text())
+        have = want | {"scenes": len(scenes), "n_keyframes": max((s["nbr_samples"] for s in scenes), default=0),
+                       "sweeps": (data / "sweeps").is_dir()}  # fmt: skip
+    diff = [f"{k} = {have.get(k)} (asked: {v})" for k, v in want.items() if have.get(k) != v]
+    if diff:
+        raise DemoError(
+            f"{data}: simulated with {', '.join(diff)}; use another --work-dir for this configuration"
+        )
 
 
 #: measured cost of one sim-small training step of batch 2 on one CPU core, two trainings side by
@@ -209,6 +264,7 @@ def demo(
     from .permanence.extend import extend, format_stats
     from .permanence.tolerance_fit import fit_tolerance_pairs, format_coefficients, write_tolerance
     from .permanence.validate import format_quality, tolerance_pairs, validate
+    from .sim.population import TRAFFIC_PRESETS
     from .sim.simulate import SimConfig, simulate
     from .train.loop import TrainConfig
     from .viz.report import NAMES, write_report
@@ -216,6 +272,9 @@ def demo(
     from .viz.stats import error_growth, occlusion_stats, retention_curves
 
     cfg = cfg or DemoConfig()
+    if cfg.traffic not in TRAFFIC_PRESETS or cfg.lidar_sweeps < 1:
+        raise DemoError(f"demo: traffic {cfg.traffic!r} (one of {sorted(TRAFFIC_PRESETS)}), "
+                        f"lidar_sweeps {cfg.lidar_sweeps} (>= 1)")  # fmt: skip
     work = Path(work_dir)
     work.mkdir(parents=True, exist_ok=True)
     data = work / "data"
@@ -229,13 +288,16 @@ def demo(
         return out
 
     if not (data / SIM_VERSION / "sim_stats.json").exists():
-        sim_cfg = replace(SimConfig(), n_keyframes=cfg.n_keyframes)
+        sim_cfg = replace(SimConfig(), n_keyframes=cfg.n_keyframes, lidar_sweeps=cfg.lidar_sweeps > 1,
+                          traffic=TRAFFIC_PRESETS[cfg.traffic])  # fmt: skip
         timed(
             "simulate",
             lambda: simulate(
                 data, scenes=cfg.scenes, seed=cfg.seed, config=sim_cfg, overwrite=True, progress=True
             ),
         )
+        write_json_atomic(data / DATA_KEY_FILE, cfg.data_key(), indent=1)
+    check_data_key(data, cfg)
     if not (data / PERM_VERSION / "stats.json").exists():
         timed("extend", lambda: extend(data, SIM_VERSION, progress=True))
     perm_stats = json.loads((data / PERM_VERSION / "stats.json").read_text())
@@ -260,7 +322,7 @@ def demo(
         committed = CHECKPOINTS / name / "model.pt"
         fit = None
         if not ckpt.exists() and not retrain and committed.exists():
-            fit = checkpoint_fit(committed, cfg, data, version)
+            fit = checkpoint_fit(committed, cfg, data, version, ablation)
         if ckpt.exists():
             sources[name] = (out_dir / "source.txt").read_text().strip() if (out_dir / "source.txt").exists() else (
                 "trained earlier in this work dir")  # fmt: skip
@@ -281,7 +343,7 @@ def demo(
                 why = f"the committed checkpoint does not fit: {fit.reason}"
             tc = TrainConfig(ablation=ablation, stage1_epochs=cfg.stage1_epochs, stage2_epochs=cfg.stage2_epochs,
                              max_steps=cfg.max_steps, batch_size=cfg.batch_size, seed=cfg.seed,
-                             model_overrides=dict(cfg.model_overrides))  # fmt: skip
+                             model_overrides=cfg.overrides_for(ablation), augment=cfg.augment)  # fmt: skip
             jobs.append((str(data), version, str(out_dir), tc))
             plan.append((name, why))
             sources[name] = f"trained in this run ({why})"
@@ -337,8 +399,15 @@ def demo(
     )
     timings["total"] = time.perf_counter() - t_all
     n_val = len(val_scenes)
+    lidar = ("one 32-beam LiDAR sweep per keyframe" if cfg.lidar_sweeps == 1 else
+             f"a 32-beam LiDAR at 10 Hz, the last {cfg.lidar_sweeps} sweeps aggregated per keyframe")  # fmt: skip
+    extras = (
+        [f"the {cfg.traffic} class mix"]
+        + ["a visibility raster"] * cfg.visibility
+        + ["augmentation"] * cfg.augment
+    )
     data_note = (f"the embedded simulator, one seed ({cfg.seed}), {cfg.scenes} scenes of {cfg.n_keyframes} keyframes at "
-                 f"2 Hz, one 32-beam LiDAR sweep per keyframe (radar: point counts only), no cameras; val: {n_val} scenes, "
+                 f"2 Hz, {lidar} (radar: point counts only), no cameras, {', '.join(extras)}; val: {n_val} scenes, "
                  f"{len(gt['samples'])} samples; LiDAR sim-small models trained on 2 CPU cores")  # fmt: skip
     report = write_report(
         work, perm_stats, quality, tol, metrics, sources, timings, gt, bounds, references, data_note
@@ -387,10 +456,7 @@ def checkpoint_meta(cfg: DemoConfig, data: str | os.PathLike[str], version: str,
     model code and the training config."""
     from .model.config import MODEL_REVISION
 
-    return {
-        "scenes": cfg.scenes,
-        "seed": cfg.seed,
-        "n_keyframes": cfg.n_keyframes,
+    return cfg.data_key() | {
         "model_revision": MODEL_REVISION,
         "version": version,
         "annotations_sha1": annotations_sha1(data, version),
@@ -407,7 +473,9 @@ class CheckpointFit:
     reason: str
 
 
-def checkpoint_fit(checkpoint: Path, cfg: DemoConfig, data: Path, version: str) -> CheckpointFit:
+def checkpoint_fit(
+    checkpoint: Path, cfg: DemoConfig, data: Path, version: str, ablation: str = "beyondsight"
+) -> CheckpointFit:
     """A committed checkpoint is used only for the data it was trained on (seed, scene count,
     keyframes and the annotations: byte for byte, or equal up to float noise between CPUs by
     `nuscenes.fingerprint`), for the model code it was trained with (`MODEL_REVISION`) and for the
@@ -425,16 +493,17 @@ def checkpoint_fit(checkpoint: Path, cfg: DemoConfig, data: Path, version: str) 
         cfg.stage2_epochs,
         cfg.batch_size,
         cfg.max_steps,
-        dict(cfg.model_overrides),
+        cfg.overrides_for(ablation),
+        cfg.augment,
     )
-    trained = tuple(
-        tc.get(k) for k in ("stage1_epochs", "stage2_epochs", "batch_size", "max_steps", "model_overrides")
-    )
+    keys = ("stage1_epochs", "stage2_epochs", "batch_size", "max_steps", "model_overrides")
+    trained = (*(tc.get(k) for k in keys), tc.get("augment", False))
     if trained != schedule:
         return CheckpointFit(False, "trained with another schedule or model overrides")
-    for key in ("scenes", "seed", "n_keyframes"):
-        if m.get(key) != getattr(cfg, key):
-            return CheckpointFit(False, f"made for {key} = {m.get(key)}, the demo has {getattr(cfg, key)}")
+    made_for = {"traffic": "default", "sweeps": False} | m  # checkpoints from before those options
+    for key, value in cfg.data_key().items():
+        if made_for.get(key) != value:
+            return CheckpointFit(False, f"made for {key} = {made_for.get(key)}, the demo has {value}")
     if m.get("model_revision") != MODEL_REVISION:
         return CheckpointFit(False, f"model code revision {m.get('model_revision')}, now {MODEL_REVISION}")
     sha = annotations_sha1(data, version)
@@ -455,11 +524,14 @@ def checkpoint_fit(checkpoint: Path, cfg: DemoConfig, data: Path, version: str) 
     )
 
 
-def export_demo_checkpoint(name: str, data: str | os.PathLike[str], trained: str | os.PathLike[str]) -> Path:
-    """Commit-ready copy of a demo model trained by `beyondsight train` (fp16, with `checkpoint_meta`)."""
+def export_demo_checkpoint(
+    name: str, data: str | os.PathLike[str], trained: str | os.PathLike[str], cfg: DemoConfig | None = None
+) -> Path:
+    """Commit-ready copy of a demo model trained by `beyondsight train` (fp16, with `checkpoint_meta`
+    of the demo configuration ``cfg`` that the data was simulated for; default `DemoConfig()`)."""
     from .train.loop import export_checkpoint
 
     version = {n: v for n, _, v in MODELS}.get(name, PERM_VERSION)
     train_config = json.loads((Path(trained).parent / "train_config.json").read_text())
-    meta = checkpoint_meta(DemoConfig(), data, version, train_config)
+    meta = checkpoint_meta(cfg or DemoConfig(), data, version, train_config)
     return export_checkpoint(trained, CHECKPOINTS / name / "model.pt", meta)
