@@ -175,7 +175,7 @@ def test_committed_checkpoint_only_for_its_annotations_and_model_revision(tmp_pa
 
 
 def test_demo_refuses_hours_of_training_unless_asked(tmp_path: Path) -> None:
-    from beyondsight.demo import TRAIN_S_PER_STEP, DemoError, training_estimate
+    from beyondsight.demo import RICH_INPUT_COST, TRAIN_S_PER_STEP, DemoError, training_estimate
 
     data = tmp_path / "data"
     (data / "v1.0-sim").mkdir(parents=True)
@@ -188,6 +188,8 @@ def test_demo_refuses_hours_of_training_unless_asked(tmp_path: Path) -> None:
     assert steps == 6600 and seconds == pytest.approx(6600 * TRAIN_S_PER_STEP * 3)
     capped = training_estimate(data, "v1.0-sim", DemoConfig(max_steps=60), 1)
     assert capped == (120, pytest.approx(120 * TRAIN_S_PER_STEP))
+    rich = training_estimate(data, "v1.0-sim", DemoConfig(max_steps=60, lidar_sweeps=5), 1)
+    assert rich == (120, pytest.approx(120 * TRAIN_S_PER_STEP * RICH_INPUT_COST))
     assert issubclass(DemoError, ValueError)
 
 

@@ -231,6 +231,10 @@ def check_data_key(data: Path, cfg: DemoConfig) -> None:
 #: side on 2 cores: stage 1 0.70-0.91 s/step, stage 2 1.02-1.22 (two runs), weighted by the demo's
 #: 4,800 + 1,800 steps 0.89 (benchmarks/README.md "Training cost", 2026-12-17, AMD EPYC)
 TRAIN_S_PER_STEP = 0.9
+#: the step's cost with 5 aggregated sweeps, the visibility raster and its evidence, against one
+#: sweep: 200 + 200 steps of BeyondSight side by side on 160 nuscenes-mix scenes, stage 1 0.696 vs
+#: 0.596 s/step, stage 2 0.732 vs 0.680 (2026-12-17, Intel Xeon, 2 cores; docs/experiments.md)
+RICH_INPUT_COST = 1.15
 #: longer than this, the demo trains only when asked (``--allow-training`` or ``--retrain``)
 MAX_UNASKED_TRAINING_S = 30 * 60
 
@@ -245,7 +249,8 @@ def training_estimate(data: Path, version: str, cfg: DemoConfig, n_jobs: int) ->
     stages = [max(1, round(e * per_epoch)) for e in (cfg.stage1_epochs, cfg.stage2_epochs)]
     steps = sum(stages if cfg.max_steps is None else [min(n, cfg.max_steps) for n in stages])
     side = max(1, min(cfg.parallel, os.cpu_count() or 1, n_jobs))
-    return steps, steps * TRAIN_S_PER_STEP * -(-n_jobs // side)
+    per_step = TRAIN_S_PER_STEP * (RICH_INPUT_COST if cfg.lidar_sweeps > 1 or cfg.visibility else 1.0)
+    return steps, steps * per_step * -(-n_jobs // side)
 
 
 def demo(
