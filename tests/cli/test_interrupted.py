@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import filecmp
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -45,8 +46,8 @@ def _cli(*argv: object) -> list[str]:
     return [sys.executable, "-m", "beyondsight.cli", *map(str, argv)]
 
 
-def _kill_when_workers_run(argv: list[str]) -> None:
-    """Start ``argv``, SIGKILL it once it has two worker processes, and check that they die too."""
+def _kill_when_workers_run(argv: list[str], wait: float = 0.5) -> None:
+    """Start ``argv``, SIGKILL it ``wait`` s after it has two worker processes, and check that they die too."""
     proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 120
     kids: set[int] = set()
@@ -56,7 +57,7 @@ def _kill_when_workers_run(argv: list[str]) -> None:
             break
         time.sleep(0.05)
     assert proc.poll() is None and len(kids) >= 2, "the run ended before its workers started"
-    time.sleep(0.5)  # let the workers get into the work
+    time.sleep(wait)  # let the workers get into the work
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     end = time.monotonic() + 5.0
@@ -90,8 +91,19 @@ def test_kill_9_during_simulate_and_extend_then_rerun_gives_the_same_bytes(tmp_p
 
     subprocess.run(_cli("extend", "--dataroot", ref, "--version", "v1.0-sim", "--workers", 2), check=True,
                    env=env, capture_output=True)  # fmt: skip
-    _kill_when_workers_run(_cli("extend", "--dataroot", run, "--version", "v1.0-sim", "--workers", 2))
-    assert not (run / "v1.0-sim-permanence").exists()
+    perm = "v1.0-sim-permanence"
+    for wait in (0.5, 0.1, 0.0):
+        _kill_when_workers_run(
+            _cli("extend", "--dataroot", run, "--version", "v1.0-sim", "--workers", 2), wait
+        )
+        if not (run / perm).exists():
+            break  # killed mid-run: no partial version was left
+        # on a loaded machine the run can finish inside the wait: then the version is whole (it is
+        # renamed into place at once); it is removed and the kill tried earlier
+        _same_tree(ref / perm, run / perm)
+        shutil.rmtree(run / perm)
+    else:
+        pytest.fail("extend finished before every kill: the test never interrupted it")
     subprocess.run(_cli("extend", "--dataroot", run, "--version", "v1.0-sim", "--workers", 2), check=True,
                    env=env, capture_output=True)  # fmt: skip
     _same_tree(ref, run)
