@@ -278,3 +278,15 @@ def test_demo_command_line_sets_the_configuration(monkeypatch: pytest.MonkeyPatc
     assert cfg.model_overrides == DemoConfig().model_overrides | {"bev": {"subcell": True}}
     main(["demo", "--work-dir", "w", "--quick"])
     assert seen["cfg"] == DemoConfig.quick()
+
+
+def test_demo_refuses_a_bad_configuration_in_one_line(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    from beyondsight.cli import main
+    from beyondsight.demo import DemoError
+
+    for bad in (DemoConfig(lidar_sweeps=0), DemoConfig(scenes=1), DemoConfig(traffic="rush-hour")):
+        with pytest.raises(DemoError, match="demo: traffic"):
+            demo(tmp_path / "w", bad)
+    assert main(["demo", "--work-dir", str(tmp_path / "w"), "--lidar-sweeps", "0"]) == 2
+    assert "lidar_sweeps 0 (>= 1)" in capsys.readouterr().err
+    assert not (tmp_path / "w").exists()  # refused before anything is written

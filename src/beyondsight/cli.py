@@ -9,7 +9,7 @@ from collections.abc import Sequence
 
 from .core.errors import BeyondSightError
 from .eval_cli import add_eval_commands
-from .sim_cli import add_simulate_command
+from .sim_cli import TRAFFIC_CHOICES, add_simulate_command
 
 
 def _add_plot_scene(sub: argparse._SubParsersAction) -> None:
@@ -266,7 +266,7 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
         "the committed checkpoints are for the default configuration)"
     )
     g.add_argument("--scenes", type=int, default=None, help="scenes to simulate (None: 40, 8 with --quick)")
-    g.add_argument("--traffic", choices=("default", "nuscenes"), default="default",  # sim.population.TRAFFIC_PRESETS
+    g.add_argument("--traffic", choices=TRAFFIC_CHOICES, default="default",
                    help="class mix: the default, or one closer to nuScenes' (docs/simulator.md)")  # fmt: skip
     g.add_argument("--lidar-sweeps", type=int, default=1, metavar="N",
                    help="LiDAR sweeps per keyframe the models aggregate (> 1 also simulates the 10 Hz sweeps)")  # fmt: skip
@@ -288,10 +288,6 @@ def _run_demo(args: argparse.Namespace) -> None:
     cfg = DemoConfig.quick() if args.quick else DemoConfig()
     if args.ablations is not None:
         cfg = replace(cfg, ablations=tuple(a for a in args.ablations.split(",") if a))
-    if args.lidar_sweeps < 1 or (args.scenes is not None and args.scenes < 2):
-        raise BeyondSightError(
-            "demo: --lidar-sweeps must be >= 1 and --scenes >= 2 (a train and a val split)"
-        )
     given = {"scenes": args.scenes, "stage1_epochs": args.stage1_epochs, "stage2_epochs": args.stage2_epochs}
     cfg = replace(
         cfg,

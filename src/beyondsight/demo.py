@@ -277,9 +277,9 @@ def demo(
     from .viz.stats import error_growth, occlusion_stats, retention_curves
 
     cfg = cfg or DemoConfig()
-    if cfg.traffic not in TRAFFIC_PRESETS or cfg.lidar_sweeps < 1:
-        raise DemoError(f"demo: traffic {cfg.traffic!r} (one of {sorted(TRAFFIC_PRESETS)}), "
-                        f"lidar_sweeps {cfg.lidar_sweeps} (>= 1)")  # fmt: skip
+    if cfg.traffic not in TRAFFIC_PRESETS or cfg.lidar_sweeps < 1 or cfg.scenes < 2:
+        raise DemoError(f"demo: traffic {cfg.traffic!r} (one of {sorted(TRAFFIC_PRESETS)}), lidar_sweeps "
+                        f"{cfg.lidar_sweeps} (>= 1), scenes {cfg.scenes} (>= 2: a train and a val split)")  # fmt: skip
     work = Path(work_dir)
     work.mkdir(parents=True, exist_ok=True)
     data = work / "data"

@@ -6,6 +6,10 @@ import argparse
 import json
 import time
 
+#: the names of `sim.population.TRAFFIC_PRESETS` (a literal, not imported: a fast --help; a test
+#: ties the two), for ``simulate --traffic`` and ``demo --traffic``
+TRAFFIC_CHOICES = ("default", "nuscenes")
+
 
 def add_simulate_command(sub: argparse._SubParsersAction) -> None:
     """Register ``simulate`` on the ``beyondsight`` parser's subparsers."""
@@ -34,7 +38,7 @@ def add_simulate_command(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--traffic",
-        choices=("default", "nuscenes"),  # sim.population.TRAFFIC_PRESETS (not imported: a fast --help)
+        choices=TRAFFIC_CHOICES,
         default="default",
         help="class mix: the demo's (default), or one closer to nuScenes' (more pedestrians, buses, "
         "motorcycles, cones and barriers; docs/simulator.md)",
