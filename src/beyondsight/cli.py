@@ -154,6 +154,10 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
                    help=f"peak learning rate of both stages (default: {d.lr_stage1:g} / {d.lr_stage2:g})")  # fmt: skip
     p.add_argument("--lr-stage1", type=float, default=None, help="peak learning rate of stage 1")
     p.add_argument("--lr-stage2", type=float, default=None, help="peak learning rate of stage 2")
+    p.add_argument("--encoder-lr-mult", type=float, nargs=2, metavar=("STAGE1", "STAGE2"),
+                   default=(d.backbone_mult_stage1, d.backbone_mult_stage2),
+                   help="the input encoder's learning rate as a share of the peak, per stage (SparseDrive's "
+                   "0.5 / 0.1 are for an ImageNet backbone; a BEV encoder trained from scratch may want 1)")  # fmt: skip
     p.add_argument("--warmup", type=int, default=d.warmup_iters,
                    help="linear warm-up iterations (at most 10 %% of a stage)")  # fmt: skip
     p.add_argument("--weight-decay", type=float, default=d.weight_decay, help="AdamW weight decay")
@@ -191,6 +195,7 @@ def _run_train(args: argparse.Namespace) -> None:
         grad_clip=args.grad_clip, amp=args.amp, threads=args.threads, checkpoint_every=args.checkpoint_every,
         seed=args.seed, device=args.device, model_overrides=_overrides(args.model_override),
         pretrained=args.pretrained, augment=args.augment,
+        backbone_mult_stage1=args.encoder_lr_mult[0], backbone_mult_stage2=args.encoder_lr_mult[1],
     )  # fmt: skip
     out = train(args.dataroot, args.version, args.work_dir, cfg, resume=args.resume, progress=True, log=print)
     import os

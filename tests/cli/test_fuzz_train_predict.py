@@ -96,6 +96,7 @@ def test_broken_checkpoints_are_refused(trained: tuple[Path, Path], tmp_path: Pa
      (["--batch-size", "0"], "batch_size"),
      (["--grad-clip", "0"], "grad_clip"),
      (["--lr", "-1"], "lr_stage1"),
+     (["--encoder-lr-mult", "1", "-0.1"], "backbone_mult_stage2 must not be negative"),
      (["--split", "nope"], "nope")],
 )  # fmt: skip
 def test_bad_train_arguments_are_refused_before_any_work(
@@ -126,3 +127,16 @@ def test_resume_refuses_a_checkpoint_of_another_model(trained: tuple[Path, Path]
     code, err = run(["train", "--dataroot", root, "--version", VERSION, "--work-dir", work, "--resume",
                      "--ablation", "baseline", "--max-steps", "1", "--model-override", "embed_dims=32"])  # fmt: skip
     assert_refused(code, err, "checkpoint.pt", "config.", outputs=[work / "model.pt"], root=tmp_path)
+
+
+def test_the_encoder_learning_rate_share_reaches_the_training_record(
+    trained: tuple[Path, Path], tmp_path: Path
+) -> None:
+    root, _ = trained
+    work = tmp_path / "w"
+    code, err = run(["train", "--dataroot", root, "--version", VERSION, "--work-dir", work, "--max-steps", "1",
+                     "--batch-size", "1", "--encoder-lr-mult", "1", "0.25",
+                     *[a for k, v in TINY.items() for a in ("--model-override", f"{k}={json.dumps(v)}")]])  # fmt: skip
+    assert code == 0, err
+    record = json.loads((work / "train_config.json").read_text())
+    assert (record["backbone_mult_stage1"], record["backbone_mult_stage2"]) == (1.0, 0.25)

@@ -250,3 +250,37 @@ def test_ego_odometry_feeds_the_ego_displacement_of_prev_to_cur_to_the_planner()
     with torch.no_grad():
         off(batch, None, stage=2)
     assert seen == [None]
+
+
+def test_hidden_boxes_can_be_scored_without_centerness() -> None:
+    """Under ``hidden_score_without_centerness`` a box called hidden (o < 0.5) keeps its class
+    confidence and an observed one its centerness factor; the flag needs the observability head."""
+    import dataclasses
+
+    torch.manual_seed(0)
+    model = build_model("sim-small", **TINY, decode_nms_radius=None, track_handover=False).eval()
+
+    def run() -> object:
+        state = None
+        with torch.no_grad():
+            for t in range(2):
+                out, state = model(lidar_batch(2, seed=t, scene_start=t == 0), state)
+        return out
+
+    with torch.no_grad():  # centre the untrained head's logits so that both kinds of box occur
+        model.fusion.observability[-1].bias -= run().observability.median()
+    out = run()
+    prob = out.posterior.cls.sigmoid().max(dim=-1).values
+    cns = out.posterior.quality[..., 0].sigmoid()
+    hidden = out.observability < 0
+    assert hidden.any() and (~hidden).any()
+    plain = model.decode(out)
+    model.cfg = dataclasses.replace(model.cfg, hidden_score_without_centerness=True)
+    rescored = model.decode(out)
+    for i in range(2):
+        for scores, expected in ((plain[i]["scores"], prob[i] * cns[i]),
+                                 (rescored[i]["scores"], torch.where(hidden[i], prob[i], prob[i] * cns[i]))):  # fmt: skip
+            torch.testing.assert_close(scores, expected.topk(model.cfg.num_decode).values)
+    assert not torch.equal(plain[0]["scores"], rescored[0]["scores"])
+    with pytest.raises(ValueError, match="observability head"):
+        preset("sim-small", observability_head=False, hidden_score_without_centerness=True)

@@ -171,6 +171,7 @@ def test_loss_overrides_reach_the_model_and_survive_the_checkpoint(data: Path, t
     "field, value, message",
     [("stage2_epochs", 0.0, "stage2_epochs must be positive, got 0.0"),
      ("lr_stage1", -1e-4, "lr_stage1 must be positive"),
+     ("backbone_mult_stage1", -0.5, "backbone_mult_stage1 must not be negative"),
      ("max_steps", 0, "max_steps must be at least 1, got 0"),
      ("batch_size", 0, "batch_size must be at least 1")],
 )  # fmt: skip

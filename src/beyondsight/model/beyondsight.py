@@ -357,7 +357,8 @@ class BeyondSightModel(nn.Module):
     # ----------------------------------------------------------------- decode
     @torch.no_grad()
     def decode(self, outputs: Outputs) -> list[dict[str, Tensor]]:
-        """Per sample: top ``num_decode`` posterior boxes, score = cls x sigmoid(centerness); see `batch.py`.
+        """Per sample: top ``num_decode`` posterior boxes, score = cls x sigmoid(centerness) (cls alone for a
+        box called hidden under ``hidden_score_without_centerness``); see `batch.py`.
 
         With ``decode_nms_radius`` the detections are the top ``num_decode`` survivors of circle NMS
         (`nms.py`); the plan is still rescored against the plain top ``num_decode``, as SparseDrive's.
@@ -368,7 +369,10 @@ class BeyondSightModel(nn.Module):
         prob = post.cls.sigmoid()
         score, label = prob.max(dim=-1)
         if post.quality is not None:
-            score = score * post.quality[..., 0].sigmoid()
+            quality = post.quality[..., 0].sigmoid()
+            if cfg.hidden_score_without_centerness and outputs.observability is not None:
+                quality = torch.where(outputs.observability < 0, torch.ones_like(quality), quality)
+            score = score * quality
         k = min(cfg.num_decode, n)
         radius = None if cfg.decode_nms_radius is None else score.new_tensor(cfg.decode_nms_radius)
         results = []

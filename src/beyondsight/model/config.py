@@ -152,6 +152,10 @@ class ModelConfig:
     #: class-aware circle NMS radius (m) per class in `DETECTION_NAMES` order before the top
     #: ``num_decode`` are kept (`nms.py`); None: no NMS, as SparseDrive.
     decode_nms_radius: tuple[float, ...] | None = None
+    #: a box the observability head calls hidden (o < 0.5) is scored by its class confidence alone,
+    #: without the centerness factor: centerness learns the position error, which grows while an actor
+    #: is hidden, whereas the evaluation's adaptive tolerance grows with it (docs/experiments.md).
+    hidden_score_without_centerness: bool = False
     #: a slot gets a new track id once its confidence reaches this (SparseDrive: 0.2).
     tracking_threshold: float = 0.2
     #: at inference a fresh slot that replaces a propagated slot on an actor continues its track id
@@ -228,6 +232,8 @@ class ModelConfig:
             )
         if self.track_handover and self.decode_nms_radius is None:
             raise ValueError("track_handover needs decode_nms_radius (its radius per class)")
+        if self.hidden_score_without_centerness and not self.observability_head:
+            raise ValueError("hidden_score_without_centerness needs the observability head")
 
     @property
     def num_keypoints(self) -> int:

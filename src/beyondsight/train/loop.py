@@ -163,6 +163,9 @@ def _check_schedule(cfg: TrainConfig) -> None:
             f"train config: grad_clip must be positive, weight_decay and warmup_iters not negative "
             f"(got {cfg.grad_clip}, {cfg.weight_decay}, {cfg.warmup_iters})"
         )
+    for name in ("backbone_mult_stage1", "backbone_mult_stage2"):
+        if not getattr(cfg, name) >= 0:
+            raise BeyondSightError(f"train config: {name} must not be negative, got {getattr(cfg, name)}")
     for name in ("batch_size", "max_steps", "checkpoint_every", "threads"):
         value = getattr(cfg, name)
         if value is not None and value < 1:
