@@ -370,8 +370,8 @@ class BeyondSightModel(nn.Module):
         score, label = prob.max(dim=-1)
         if post.quality is not None:
             quality = post.quality[..., 0].sigmoid()
-            if cfg.hidden_score_without_centerness and outputs.observability is not None:
-                quality = torch.where(outputs.observability < 0, torch.ones_like(quality), quality)
+            if cfg.hidden_score_without_centerness:  # the config ensures the observability head
+                quality = quality.masked_fill(outputs.observability < 0, 1.0)
             score = score * quality
         k = min(cfg.num_decode, n)
         radius = None if cfg.decode_nms_radius is None else score.new_tensor(cfg.decode_nms_radius)
