@@ -284,3 +284,32 @@ def test_hidden_boxes_can_be_scored_without_centerness() -> None:
     assert not torch.equal(plain[0]["scores"], rescored[0]["scores"])
     with pytest.raises(ValueError, match="observability head"):
         preset("sim-small", observability_head=False, hidden_score_without_centerness=True)
+
+
+def test_tolerance_centerness_changes_only_the_hidden_targets_centerness_loss() -> None:
+    """``loss.hidden_centerness="tolerance"`` reads the batch's (t, v, a): on the same outputs it
+    lowers the prior / fusion centerness loss (hidden targets are forgiven part of their error),
+    leaves the observation decoder's (observable targets, t = 0) and every other term alone, and
+    refuses a batch without the state."""
+    from beyondsight.model.config import LossConfig
+
+    torch.manual_seed(0)
+    model = build_model("sim-small", **TINY)
+    batch = lidar_batch(2, seed=1, scene_start=True)
+    out, state = model(batch, None, stage=1)
+    batch = lidar_batch(2, seed=2)
+    out, _ = model(batch, state, stage=1)
+    batch.gt_unobs_state = [
+        torch.where(o[:, None], 0.0, torch.tensor([[1.5, 6.0, 1.0]])).expand(len(o), 3)
+        for o in batch.gt_observable
+    ]
+    plain = model.loss(out, batch, stage=1)
+    tol = build_model("sim-small", **TINY, loss=LossConfig(hidden_centerness="tolerance"))
+    forgiven = tol.loss(out, batch, stage=1)
+    assert forgiven["fusion_cns"] < plain["fusion_cns"]
+    for key in plain:
+        if key not in ("fusion_cns", "prior_cns", "total"):
+            torch.testing.assert_close(forgiven[key], plain[key], msg=key)
+    batch.gt_unobs_state = None
+    with pytest.raises(ValueError, match="gt_unobs_state"):
+        tol.loss(out, batch, stage=1)

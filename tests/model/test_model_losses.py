@@ -4,9 +4,13 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 
+from beyondsight.eval.json_fields import EvalInputError
+from beyondsight.eval.tolerance_apply import box_tolerance
 from beyondsight.model.anchors import encode_boxes
 from beyondsight.model.batch import DetOutput
 from beyondsight.model.config import LossConfig
@@ -20,6 +24,7 @@ from beyondsight.model.losses import (
     planning_loss,
     select_targets,
     sigmoid_focal,
+    tolerance_slack,
     winner_takes_all,
 )
 
@@ -152,3 +157,54 @@ def test_planning_loss_uses_the_command_modes() -> None:
         CFG,
     )
     assert loss["plan_reg"].item() == 0.0 and loss["ego_status"].item() == 0.0
+
+
+FITTED = {"vehicle": [0.0, 0.32, 0.39], "cyclist": [0.91, 0.18, 0.33], "pedestrian": [0.0, 0.001, 0.92]}
+
+
+def test_tolerance_slack_equals_the_evaluations_box_tolerance() -> None:
+    """The loss's slack is the evaluation's per-box tolerance (the reference, `box_tolerance`), per
+    class and for observable boxes (t = 0) too."""
+    rng = np.random.default_rng(0)
+    labels = rng.integers(0, 10, 64)
+    state = np.abs(rng.normal(size=(64, 3))) * [2.0, 8.0, 1.5]
+    state[::4, 0] = 0.0
+    for table in (None, FITTED):
+        coef = torch.tensor(LossConfig(hidden_centerness_tolerance=table).tolerance_coefficients())
+        got = tolerance_slack(torch.tensor(state), torch.tensor(labels), coef)
+        ref = box_tolerance(labels, state[:, 0], state[:, 1], state[:, 2], table)
+        np.testing.assert_allclose(got.numpy(), ref, rtol=1e-12, atol=1e-12)
+        assert (got[::4] == 0).all() and (got[1::4] > 0).any()
+
+
+def test_hidden_centerness_target_forgives_the_error_within_the_tolerance() -> None:
+    """Target ``exp(-max(0, |dxyz| - slack))``: a hidden box 3 m off with 2 m of slack is
+    supervised like a box 1 m off, one 1 m off with 2 m of slack like a perfect box; no slack is
+    the usual ``exp(-|dxyz|)``."""
+    boxes = torch.tensor(
+        [[5.0, 1.0, 0.0, 2.0, 4.0, 1.5, 0.0, 0.0, 0.0], [-8.0, 6.0, 0.0, 2.0, 4.0, 1.5, 0.0, 0.0, 0.0]]
+    )
+    det, tgt = _det(boxes, torch.tensor([0, 0]), n_extra=0)
+    det.anchor[0, 0, 0] += 3.0
+    det.anchor[0, 1, 1] += 1.0
+    det.quality = torch.zeros(1, 2, 2)  # sigmoid 0.5: the BCE tells the target apart
+    m = [(torch.tensor([0, 1]), torch.tensor([0, 1]))]
+
+    def bce(targets: list[float]) -> torch.Tensor:
+        return F.binary_cross_entropy_with_logits(torch.zeros(2), torch.tensor(targets), reduction="sum") / 2
+
+    plain = detection_loss(det, [tgt], m, CFG)["cns"]
+    torch.testing.assert_close(plain, bce([math.exp(-3.0), math.exp(-1.0)]))
+    tgt.slack = torch.tensor([2.0, 2.0])
+    forgiven = detection_loss(det, [tgt], m, CFG)["cns"]
+    torch.testing.assert_close(forgiven, bce([math.exp(-1.0), 1.0]))
+    assert tgt.subset(torch.tensor([1])).slack.tolist() == [2.0]
+
+
+def test_hidden_centerness_options_are_checked() -> None:
+    with pytest.raises(ValueError, match="hidden_centerness"):
+        LossConfig(hidden_centerness="tolerant")  # type: ignore[arg-type]
+    with pytest.raises(EvalInputError, match="group 'cyclist'"):
+        LossConfig(hidden_centerness_tolerance={"vehicle": [0, 0, 0]})
+    with pytest.raises(EvalInputError, match=">= 0"):
+        LossConfig(hidden_centerness_tolerance=dict(FITTED, vehicle=[0.1, -0.2, 0.0]))

@@ -54,6 +54,28 @@ def test_frames_are_in_the_ego_frame_with_futures(data: Path) -> None:
     assert unaware.frame(0, 1).observable.all()
 
 
+def test_frames_carry_the_adaptive_tolerances_state_of_every_box(data: Path) -> None:
+    """(t, |v|, |a|) of each target is its annotation's permanence fields: 0 seconds when observable
+    (and for a zero-point box never observed before, which the evaluation gives no tolerance either)."""
+    import json
+
+    ds = SceneDataset(data, "v1.0-sim-permanence", "train")
+    anns = json.loads((data / "v1.0-sim-permanence" / "sample_annotation.json").read_text())
+    seen_hidden = 0
+    for k in range(len(ds.scenes[0].sample_tokens)):
+        f = ds.frame(0, k, sensors=False)
+        rows = ds.scenes[0].ann_rows[k]
+        near = {int(i) for i in rows}
+        by_track = {int(ds.instance[i]): anns[int(i)] for i in near}
+        for tid, obs, state in zip(f.track_ids, f.observable, f.unobs_state, strict=True):
+            a = by_track[int(tid)]
+            want = [a["unobs_duration"], abs(a["last_obs_speed"]), abs(a["last_obs_accel"])]
+            np.testing.assert_allclose(state, want)
+            assert state[0] == 0 or not obs
+            seen_hidden += bool(state[0] > 0)
+    assert seen_hidden > 0
+
+
 def test_command_rule() -> None:
     mask = np.ones(6, dtype=bool)
     assert command_from_future(np.array([[k, 0.0] for k in range(6)]), mask) == 2
@@ -165,6 +187,12 @@ def test_loss_overrides_reach_the_model_and_survive_the_checkpoint(data: Path, t
     )
     model, _ = load_model(train(data, "v1.0-sim-permanence", tmp_path / "o", cfg))
     assert model.cfg.loss.uncarried_hidden == "ignore"
+    table = {"vehicle": [0.0, 0.3, 0.4], "cyclist": [0.9, 0.2, 0.3], "pedestrian": [0.0, 0.0, 0.9]}
+    loss = {"hidden_centerness": "tolerance", "hidden_centerness_tolerance": table}
+    cfg = TrainConfig(batch_size=2, max_steps=2, model_overrides=TINY | {"loss": loss})
+    model, _ = load_model(train(data, "v1.0-sim-permanence", tmp_path / "t", cfg))
+    assert model.cfg.loss.hidden_centerness == "tolerance"
+    assert model.cfg.loss.hidden_centerness_tolerance == table
 
 
 @pytest.mark.parametrize(

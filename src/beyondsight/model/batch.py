@@ -35,7 +35,8 @@ Per sample: ``prev_to_cur (B, 4, 4)`` maps points of the previous ego frame into
 Targets (optional at inference), ego frame: ``gt_boxes`` list of ``(M_i, 9)`` (decode's layout);
 ``gt_labels (M_i,) long``; ``gt_observable (M_i,) bool``; ``gt_track_ids (M_i,) long``;
 ``gt_future (M_i, 12, 2)`` future positions; ``gt_future_mask (M_i, 12) bool``; ``ego_future (B, 6, 2)``;
-``ego_future_mask (B, 6) bool``.
+``ego_future_mask (B, 6) bool``; ``gt_unobs_state (M_i, 3)`` seconds unobservable, speed and
+acceleration magnitude at the last observable state (the adaptive tolerance's t, v, a; optional).
 """
 
 from __future__ import annotations
@@ -68,6 +69,7 @@ class Batch:
     gt_future_mask: list[Tensor] | None = None
     ego_future: Tensor | None = None
     ego_future_mask: Tensor | None = None
+    gt_unobs_state: list[Tensor] | None = None
 
     @property
     def batch_size(self) -> int:

@@ -49,6 +49,7 @@ from beyondsight.model.losses import (
     observability_loss,
     planning_loss,
     select_targets,
+    tolerance_slack,
 )
 from beyondsight.model.motion_planning import (
     MotionPlanningHead,
@@ -268,8 +269,17 @@ class BeyondSightModel(nn.Module):
         assert batch.gt_boxes is not None and batch.gt_labels is not None
         cfg, lc = self.cfg, self.cfg.loss
         ids, prev = batch.gt_track_ids, outputs.prev_gt_ids
-        g_obs = select_targets(batch.gt_boxes, batch.gt_labels, batch.gt_observable, True, ids)
-        g_all = select_targets(batch.gt_boxes, batch.gt_labels, batch.gt_observable, False, ids)
+        slack = None
+        if lc.hidden_centerness == "tolerance":
+            if batch.gt_unobs_state is None:
+                raise ValueError("loss.hidden_centerness='tolerance' needs batch.gt_unobs_state")
+            coef = torch.tensor(lc.tolerance_coefficients())
+            slack = [
+                tolerance_slack(u, lab, coef)
+                for u, lab in zip(batch.gt_unobs_state, batch.gt_labels, strict=True)
+            ]
+        g_obs = select_targets(batch.gt_boxes, batch.gt_labels, batch.gt_observable, True, ids, slack)
+        g_all = select_targets(batch.gt_boxes, batch.gt_labels, batch.gt_observable, False, ids, slack)
         losses: dict[str, Tensor] = {}
 
         def add(prefix: str, terms: dict[str, Tensor]) -> None:

@@ -115,6 +115,14 @@ class LossConfig:
     #: carried (`losses.match`): "hungarian" matches it like any target; "ignore" leaves it out
     #: (no query has any evidence of it, so matching one teaches the model to hallucinate).
     uncarried_hidden: Literal["hungarian", "ignore"] = "hungarian"
+    #: centerness target of an unobservable GT box: "position" is ``exp(-|dxyz|)`` like any box;
+    #: "tolerance" is ``exp(-max(0, |dxyz| - d_l(v, a, t)))``, the error beyond the evaluation's
+    #: adaptive tolerance (`eval.tolerance_apply`), which grows with the time ``t`` it has been hidden,
+    #: so the score ranks a hidden box by whether it will match, not by an error the metric forgives.
+    hidden_centerness: Literal["position", "tolerance"] = "position"
+    #: the tolerance of "tolerance" as ``{group: (alpha, beta, gamma)}`` (a fitted ``tolerance.json``'s
+    #: ``coefficients``); None is the paper's table (`core.constants.PAPER_TOLERANCE`).
+    hidden_centerness_tolerance: dict[str, Any] | None = None
 
     def __post_init__(self) -> None:
         if self.plan_cls_loss not in ("focal", "ce"):
@@ -123,6 +131,20 @@ class LossConfig:
             raise ValueError(
                 f"uncarried_hidden must be 'hungarian' or 'ignore', not {self.uncarried_hidden!r}"
             )
+        if self.hidden_centerness not in ("position", "tolerance"):
+            raise ValueError(
+                f"hidden_centerness must be 'position' or 'tolerance', not {self.hidden_centerness!r}"
+            )
+        if self.hidden_centerness_tolerance is not None:
+            from beyondsight.eval.tolerance_apply import normalize_tolerance
+
+            normalize_tolerance(self.hidden_centerness_tolerance)  # one-line error on a bad table
+
+    def tolerance_coefficients(self) -> list[tuple[float, float, float]]:
+        """(alpha, beta, gamma) of each class in `DETECTION_NAMES` order, for "tolerance"."""
+        from beyondsight.eval.tolerance_apply import class_coefficients, normalize_tolerance
+
+        return [tuple(r) for r in class_coefficients(normalize_tolerance(self.hidden_centerness_tolerance))]
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,8 @@ Per decoder output and sample: Hungarian assignment (scipy) with cost
 log sizes, 0 on yaw and velocity). Losses: sigmoid focal classification (alpha 0.25, gamma 2,
 weight 2) over all queries; weighted L1 on the 10 supervised box dims of the matched ones (weight
 0.25; traffic cones ignore yaw, a barrier's yaw target flips when it disagrees); centerness BCE
-(target ``exp(-|dxyz|)``) and yawness focal (target ``cos-sim > 0``). Every term is averaged over the
+(target ``exp(-|dxyz|)``; with ``hidden_centerness="tolerance"`` the error beyond a hidden box's
+adaptive tolerance, `tolerance_slack`) and yawness focal (target ``cos-sim > 0``). Every term is averaged over the
 number of matched GT boxes in the batch (at least 1). Motion / plan: the mode nearest the truth
 (mean L2 over valid steps) wins; focal on the mode scores (weights 0.2 / 0.5) and L1 on the
 winner's positions (0.2 / 1.0); ego status L1 (1.0). GT farther than 55 m is dropped (SparseDrive).
@@ -51,18 +52,23 @@ _EPS: Final[float] = 1e-8
 @dataclass
 class Targets:
     """One sample's GT subset: ``boxes (M, 9)``, ``labels (M,)``, ``observable (M,)``, ``index (M,)``
-    (positions in the batch's GT list, to look up futures), ``track_ids (M,)`` (-1 when unknown)."""
+    (positions in the batch's GT list, to look up futures), ``track_ids (M,)`` (-1 when unknown),
+    ``slack (M,)`` metres of position error the centerness target forgives (None: none)."""
 
     boxes: Tensor
     labels: Tensor
     observable: Tensor
     index: Tensor
     track_ids: Tensor | None = None
+    slack: Tensor | None = None
 
     def subset(self, rows: Tensor) -> Targets:
         """The targets at positions ``rows`` of this subset."""
         ids = None if self.track_ids is None else self.track_ids[rows]
-        return Targets(self.boxes[rows], self.labels[rows], self.observable[rows], self.index[rows], ids)
+        slack = None if self.slack is None else self.slack[rows]
+        return Targets(
+            self.boxes[rows], self.labels[rows], self.observable[rows], self.index[rows], ids, slack
+        )
 
 
 def select_targets(
@@ -71,8 +77,9 @@ def select_targets(
     observable: list[Tensor] | None,
     only_observable: bool,
     track_ids: list[Tensor] | None = None,
+    slack: list[Tensor] | None = None,
 ) -> list[Targets]:
-    """Per sample, GT within 55 m, observable only or all."""
+    """Per sample, GT within 55 m, observable only or all; ``slack`` per GT box (`tolerance_slack`)."""
     out = []
     for i, (b, lab) in enumerate(zip(boxes, labels, strict=True)):
         obs = torch.ones(len(b), dtype=torch.bool, device=b.device) if observable is None else observable[i]
@@ -81,10 +88,22 @@ def select_targets(
             keep = keep & obs
         idx = keep.nonzero().squeeze(-1)
         ids = None if track_ids is None else track_ids[i][idx].long()
+        sl = None if slack is None else slack[i][idx]
         out.append(
-            Targets(boxes=b[idx], labels=lab[idx].long(), observable=obs[idx], index=idx, track_ids=ids)
+            Targets(
+                boxes=b[idx], labels=lab[idx].long(), observable=obs[idx], index=idx, track_ids=ids, slack=sl
+            )
         )
     return out
+
+
+def tolerance_slack(unobs_state: Tensor, labels: Tensor, coefficients: Tensor) -> Tensor:
+    """The evaluation's adaptive tolerance ``alpha t + beta v t + gamma a t^2`` (`eval.tolerance_apply`)
+    of each GT box: ``unobs_state (M, 3)`` t, |v|, |a|; ``coefficients (C, 3)`` per class. An
+    observable box (t = 0) gets 0."""
+    t, v, a = unobs_state.unbind(-1)
+    c = coefficients.to(unobs_state)[labels]
+    return c[:, 0] * t + c[:, 1] * v * t + c[:, 2] * a * t * t
 
 
 def focal_cost(logits: Tensor, labels: Tensor, alpha: float, gamma: float) -> Tensor:
@@ -237,7 +256,7 @@ def detection_loss(
     b = det.cls.shape[0]
     keep = torch.ones(b, dtype=torch.bool, device=det.cls.device) if sample_mask is None else sample_mask
     cls_t = torch.zeros_like(det.cls)
-    preds, tgts, wts, labels, qual = [], [], [], [], []
+    preds, tgts, wts, labels, qual, slacks = [], [], [], [], [], []
     for i, (t, (qi, ti)) in enumerate(zip(targets, matches, strict=True)):
         if not bool(keep[i]) or len(qi) == 0:
             continue
@@ -250,6 +269,7 @@ def detection_loss(
         labels.append(t.labels[ti])
         if det.quality is not None:
             qual.append(det.quality[i, qi])
+            slacks.append(pred.new_zeros(len(qi)) if t.slack is None else t.slack[ti].to(pred))
     num = max(sum(len(p) for p in preds), 1)
     cls_logits = det.cls[keep]
     loss_cls = sigmoid_focal(cls_logits, cls_t[keep], cfg.focal_alpha, cfg.focal_gamma) / num
@@ -266,7 +286,8 @@ def detection_loss(
     out["box"] = cfg.box_weight * ((pred - tgt).abs() * w * dim_w).sum() / num
     if det.quality is not None:
         q = torch.cat(qual)
-        cns_t = torch.exp(-(pred[:, X : Z + 1] - tgt[:, X : Z + 1]).detach().norm(dim=-1))
+        err = (pred[:, X : Z + 1] - tgt[:, X : Z + 1]).detach().norm(dim=-1)
+        cns_t = torch.exp(-(err - torch.cat(slacks)).clamp_min(0.0))
         out["cns"] = (
             cfg.centerness_weight * F.binary_cross_entropy_with_logits(q[:, 0], cns_t, reduction="sum") / num
         )

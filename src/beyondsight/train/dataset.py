@@ -34,6 +34,7 @@ TRAIN_RANGE_M = 55.0
 FUTURE_STEPS = 12
 EGO_STEPS = 6
 CLASS_INDEX = {n: i for i, n in enumerate(DETECTION_NAMES)}
+UNOBS_STATE_FIELDS = ("unobs_duration", "last_obs_speed", "last_obs_accel")
 
 
 @dataclass
@@ -63,6 +64,7 @@ class Frame:
     images: np.ndarray | None = None  # (6, 3, H, W) normalised, camera input only
     lidar2img: NDArrayFloat | None = None  # (6, 4, 4) ego frame -> network-input pixels
     sensor_origin: NDArrayFloat | None = None  # (3,) the LiDAR in the ego frame
+    unobs_state: NDArrayFloat | None = None  # (M, 3) t, |v|, |a| (`UNOBS_STATE_FIELDS`)
 
 
 @dataclass
@@ -129,6 +131,13 @@ class SceneDataset:
         self.instance = np.array([inst_index[a["instance_token"]] for a in anns], dtype=np.int64)
         self.label = inst_cls[self.instance] if len(anns) else np.zeros(0, dtype=np.int64)
         self.observable = np.array([a["num_lidar_pts"] + a["num_radar_pts"] > 0 for a in anns], dtype=bool)
+        # (t, |v|, |a|) of the evaluation's adaptive tolerance: seconds unobservable, speed and
+        # acceleration at the last observable state (permanence fields; 0 in a standard version)
+        self.unobs_state = np.abs(
+            np.nan_to_num(
+                np.array([[a.get(f) or 0.0 for f in UNOBS_STATE_FIELDS] for a in anns], dtype=np.float64)
+            )
+        ).reshape(-1, 3)
         ann_of_sample: dict[str, list[int]] = {}
         for i, a in enumerate(anns):
             ann_of_sample.setdefault(a["sample_token"], []).append(i)
@@ -244,6 +253,7 @@ class SceneDataset:
             ego_future_mask=emask, ego_status=ego_status, command=command_from_future(ego_future, emask),
             prev_to_cur=prev_to_cur, dt=dt, scene_start=k == 0, images=images,
             sensor_origin=sc.lidar_to_ego[k][:3, 3].copy(),
+            unobs_state=self.unobs_state[rows],
             lidar2img=None if lidar2img is None else lidar2img.astype(np.float32),
         )  # fmt: skip
 

@@ -32,6 +32,9 @@ def collate(frames: list[Frame], device: torch.device | str = "cpu") -> Batch:
         gt_labels=[t(f.labels, torch.long) for f in frames],
         gt_observable=[t(f.observable, torch.bool) for f in frames],
         gt_track_ids=[t(f.track_ids, torch.long) for f in frames],
+        gt_unobs_state=None
+        if frames[0].unobs_state is None
+        else [t(np.asarray(f.unobs_state).reshape(-1, 3)) for f in frames],
         gt_future=[t(f.future) for f in frames],
         gt_future_mask=[t(f.future_mask, torch.bool) for f in frames],
         ego_future=t(np.stack([f.ego_future for f in frames])),
