@@ -7,6 +7,7 @@ import json
 import sys
 from collections.abc import Sequence
 
+from .core.constants import HIDDEN_SCORES
 from .core.errors import BeyondSightError
 from .eval_cli import add_eval_commands
 from .sim_cli import TRAFFIC_CHOICES, add_simulate_command
@@ -230,6 +231,9 @@ def _add_predict(sub: argparse._SubParsersAction) -> None:
                    help="also write the devkit's tracking submission (tracked boxes of the tracking classes)")  # fmt: skip
     p.add_argument("--batch-size", type=int, default=4)
     p.add_argument("--device", default="cpu")
+    p.add_argument("--hidden-score", default="as-trained", choices=HIDDEN_SCORES,
+                   help="score of a box the observability head calls hidden: as the checkpoint was trained "
+                        "(class x centerness), or 'class': class confidence alone (decode rule, no retraining)")  # fmt: skip
     p.set_defaults(func=_run_predict)
 
 
@@ -241,7 +245,14 @@ def _run_predict(args: argparse.Namespace) -> None:
     if args.tracking_out:
         check_output_path(args.tracking_out)
     res = predict(
-        args.checkpoint, args.dataroot, args.version, args.split, args.batch_size, args.device, progress=True
+        args.checkpoint,
+        args.dataroot,
+        args.version,
+        args.split,
+        args.batch_size,
+        args.device,
+        progress=True,
+        hidden_score=args.hidden_score,
     )
     print(f"wrote {write_results(res, args.out)} ({len(res['results'])} samples)")
     if args.tracking_out:

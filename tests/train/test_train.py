@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from beyondsight.core.errors import BeyondSightError
 from beyondsight.eval.evaluate import evaluate
 from beyondsight.eval.export_gt import export_gt
 from beyondsight.permanence.extend import extend
@@ -131,6 +132,23 @@ def test_predict_output_passes_the_evaluation_checks(data: Path, tmp_path: Path)
     assert np.array(box["trajs"]).shape == (6, 12, 2) and len(box["traj_scores"]) == 6
     assert all(len(p) == 6 for p in res["plans"].values())
 
+    # --hidden-score class: the decode of a checkpoint trained with hidden_score_without_centerness
+    by_class = predict(ckpt, data, "v1.0-sim-permanence", "val", batch_size=2, hidden_score="class")
+    payload = torch.load(ckpt, weights_only=True)
+    payload["config"]["model_overrides"] = payload["config"]["model_overrides"] | {
+        "hidden_score_without_centerness": True
+    }
+    torch.save(payload, tmp_path / "flag.pt")
+    flagged = predict(tmp_path / "flag.pt", data, "v1.0-sim-permanence", "val", batch_size=2)
+    assert by_class["results"] == flagged["results"] != res["results"]
+    assert (by_class["meta"]["hidden_score"], res["meta"]["hidden_score"]) == ("class", "as-trained")
+    base = train(data, "v1.0-sim-permanence", tmp_path / "b", TrainConfig(
+        ablation="baseline", batch_size=2, max_steps=1, model_overrides=TINY))  # fmt: skip
+    with pytest.raises(
+        BeyondSightError, match="--hidden-score class needs a model with the observability head"
+    ):
+        predict(base, data, "v1.0-sim", "val", hidden_score="class")
+
 
 def test_the_devkit_reads_the_tracking_submission(data: Path, tmp_path: Path) -> None:
     from nuscenes.eval.common.config import config_factory
@@ -206,7 +224,6 @@ def test_loss_overrides_reach_the_model_and_survive_the_checkpoint(data: Path, t
 def test_a_schedule_that_would_not_train_is_refused(
     tmp_path: Path, field: str, value: float, message: str
 ) -> None:
-    from beyondsight.core.errors import BeyondSightError
 
     cfg = TrainConfig(**{field: value})
     with pytest.raises(BeyondSightError, match=message):
@@ -226,7 +243,6 @@ class _Payload:
 
 def test_a_checkpoint_that_would_run_code_is_refused(tmp_path: Path) -> None:
     from beyondsight.cli import main
-    from beyondsight.core.errors import BeyondSightError
     from beyondsight.train.loop import load_model, load_payload
 
     marker = tmp_path / "pwned"
@@ -248,7 +264,6 @@ def test_a_checkpoint_that_would_run_code_is_refused(tmp_path: Path) -> None:
 
 
 def test_results_with_non_finite_values_are_refused(tmp_path: Path) -> None:
-    from beyondsight.core.errors import BeyondSightError
     from beyondsight.train.predict import write_results
 
     out = tmp_path / "results.json"

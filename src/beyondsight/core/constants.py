@@ -33,3 +33,7 @@ PAPER_TOLERANCE: Final[dict[str, tuple[float, float, float]]] = {
 
 #: nuScenes-like LIDAR_TOP mounting on the ego (metres, ego frame).
 LIDAR_MOUNT: Final[tuple[float, float, float]] = (0.943713, 0.0, 1.84023)
+
+#: `predict --hidden-score`: how a box the observability head calls hidden is scored, as the
+#: checkpoint was trained (class x centerness) or by its class confidence alone
+HIDDEN_SCORES: Final[tuple[str, ...]] = ("as-trained", "class")

@@ -9,6 +9,7 @@ names follow the predicted speed as the nuScenes baselines do.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from pathlib import Path
@@ -17,6 +18,7 @@ import numpy as np
 import torch
 
 from ..core.classes import DETECTION_NAMES, TRACKING_NAMES
+from ..core.constants import HIDDEN_SCORES
 from ..core.errors import BeyondSightError
 from ..core.geometry import yaw_to_quaternion
 from ..core.io import write_text_atomic
@@ -85,8 +87,14 @@ def predict(
     batch_size: int = 4,
     device: str = "cpu",
     progress: bool = False,
+    hidden_score: str = "as-trained",
 ) -> dict:
-    """Results of a checkpoint on a split, as the nuScenes submission dict (plus trajs and plans)."""
+    """Results of a checkpoint on a split, as the nuScenes submission dict (plus trajs and plans).
+
+    ``hidden_score``: "as-trained" decodes as the checkpoint's config says; "class" scores a box the
+    observability head calls hidden by its class confidence alone (`ModelConfig.
+    hidden_score_without_centerness`), a decode rule that needs no retraining.
+    """
     from ..core.allocator import keep_freed_memory
     from ..core.progress import progress_bar
 
@@ -96,7 +104,18 @@ def predict(
     if device.type == "cpu":
         torch.set_num_threads(1)  # see `loop.train`: small ops, thread hand-offs dominate
     keep_freed_memory()
+    if hidden_score not in HIDDEN_SCORES:
+        raise BeyondSightError(
+            f"--hidden-score must be one of {', '.join(HIDDEN_SCORES)}, got {hidden_score!r}"
+        )
     model, cfg = load_model(checkpoint, device)
+    if hidden_score == "class":
+        if not model.cfg.observability_head:
+            raise BeyondSightError(
+                f"{checkpoint}: --hidden-score class needs a model with the observability head "
+                f"(this is {cfg['ablation']!r})"
+            )
+        model.cfg = dataclasses.replace(model.cfg, hidden_score_without_centerness=True)
     aware = ABLATIONS[cfg["ablation"]]["temporal_prior"]
     ds = SceneDataset(dataroot, version, split, model.cfg.point_cloud_range, observability_aware=aware,
                       image_size=camera_input_size(model.cfg), lidar_sweeps=lidar_sweeps(model.cfg))  # fmt: skip
@@ -127,7 +146,8 @@ def predict(
     bar.close()
     return {
         "meta": {"use_lidar": camera_input_size(model.cfg) is None, "use_camera": camera_input_size(model.cfg) is not None, "use_radar": False, "use_map": False,
-                 "use_external": False, "checkpoint": str(checkpoint), "ablation": cfg["ablation"]},
+                 "use_external": False, "checkpoint": str(checkpoint), "ablation": cfg["ablation"],
+                 "hidden_score": hidden_score},
         "results": results,
         "plans": plans,
     }  # fmt: skip
