@@ -30,6 +30,7 @@ def test_demo_quick_end_to_end(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) 
         lidar_sweeps=2,
         visibility=True,
         augment=True,
+        hidden_score="class",
     )
     report = demo(tmp_path / "w", cfg, retrain=True, log=logs.append)
     work = tmp_path / "w"
@@ -46,6 +47,11 @@ def test_demo_quick_end_to_end(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) 
     assert "visibility_evidence" not in trained["ablation-prior"]["model_overrides"]  # no fusion decoder
     page = report.read_text()
     assert "the last 2 sweeps aggregated" in page and "the nuscenes class mix" in page
+    assert "boxes called hidden scored by class confidence alone" in page
+    rules = {
+        n: (work / n / "hidden_score.txt").read_text().strip() for n in ("beyondsight", "ablation-prior")
+    }
+    assert rules == {"beyondsight": "class", "ablation-prior": "as-trained"}  # no observability head
     for title in ("Open-loop planning", "Observability-conditioned (unobs)", "Label quality", "Adaptive matching",
                   "Object permanence by occlusion duration", "Ablation", "Upper bound on mAP_unobs"):  # fmt: skip
         assert title in page
@@ -265,7 +271,8 @@ def test_demo_command_line_sets_the_configuration(monkeypatch: pytest.MonkeyPatc
     seen = {}
     monkeypatch.setattr(demo_module, "demo", lambda work, cfg, **kw: seen.update(cfg=cfg, **kw))
     main(["demo", "--work-dir", "w", "--scenes", "160", "--traffic", "nuscenes", "--lidar-sweeps", "5",
-          "--visibility", "--augment", "--stage1-epochs", "3", "--model-override", 'bev={"subcell":true}'])  # fmt: skip
+          "--visibility", "--augment", "--stage1-epochs", "3", "--model-override", 'bev={"subcell":true}',
+          "--hidden-score", "class"])  # fmt: skip
     cfg = seen["cfg"]
     assert (cfg.scenes, cfg.traffic, cfg.lidar_sweeps, cfg.visibility, cfg.augment) == (
         160,
@@ -275,6 +282,7 @@ def test_demo_command_line_sets_the_configuration(monkeypatch: pytest.MonkeyPatc
         True,
     )
     assert (cfg.stage1_epochs, cfg.stage2_epochs) == (3.0, DemoConfig().stage2_epochs)
+    assert cfg.hidden_score == "class"
     assert cfg.model_overrides == DemoConfig().model_overrides | {"bev": {"subcell": True}}
     main(["demo", "--work-dir", "w", "--quick"])
     assert seen["cfg"] == DemoConfig.quick()
@@ -284,7 +292,9 @@ def test_demo_refuses_a_bad_configuration_in_one_line(tmp_path: Path, capsys: py
     from beyondsight.cli import main
     from beyondsight.demo import DemoError
 
-    for bad in (DemoConfig(lidar_sweeps=0), DemoConfig(scenes=1), DemoConfig(traffic="rush-hour")):
+    bad_configs = (DemoConfig(lidar_sweeps=0), DemoConfig(scenes=1), DemoConfig(traffic="rush-hour"),
+                   DemoConfig(hidden_score="centerness"))  # fmt: skip
+    for bad in bad_configs:
         with pytest.raises(DemoError, match="demo: traffic"):
             demo(tmp_path / "w", bad)
     assert main(["demo", "--work-dir", str(tmp_path / "w"), "--lidar-sweeps", "0"]) == 2

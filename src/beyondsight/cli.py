@@ -291,6 +291,9 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--augment", action="store_true", help="scene-consistent augmentation in stage 1")
     g.add_argument("--stage1-epochs", type=float, default=None, help="None: 8 (1 with --quick)")
     g.add_argument("--stage2-epochs", type=float, default=None, help="None: 3 (0.5 with --quick)")
+    p.add_argument("--hidden-score", choices=HIDDEN_SCORES, default="as-trained",
+                   help="predict --hidden-score of the rows with the observability head (a decode rule: "
+                        "committed checkpoints still fit)")  # fmt: skip
     g.add_argument("--model-override", action="append", default=[], metavar="KEY=JSON",
                    help="a further ModelConfig override for every row, e.g. 'bev={\"subcell\":true}' (repeatable)")  # fmt: skip
     p.set_defaults(func=_run_demo)
@@ -312,6 +315,7 @@ def _run_demo(args: argparse.Namespace) -> None:
         lidar_sweeps=args.lidar_sweeps,
         visibility=args.visibility,
         augment=args.augment,
+        hidden_score=args.hidden_score,
         model_overrides=cfg.model_overrides | _overrides(args.model_override),
     )
     demo(args.work_dir, cfg, retrain=args.retrain, allow_training=args.allow_training)

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from pathlib import Path
 
+from .core.constants import HIDDEN_SCORES
 from .core.errors import BeyondSightError
 from .core.workers import worker_pool
 from .nuscenes.schema import PERMANENCE_SUFFIX
@@ -74,17 +75,21 @@ def _score_job(args: tuple) -> tuple[dict, dict, dict[str, float]]:
     from .eval.persistence_bound import persistence_bounds
     from .train.predict import predict, write_results
 
-    name, out_dir, data, gt, tol, inputs_key = args
+    name, out_dir, data, gt, tol, inputs_key, hidden_score = args
     out_dir = Path(out_dir)
     timings: dict[str, float] = {}
-    res_path = out_dir / "results.json"
-    if not res_path.exists():
+    res_path, rule_path = out_dir / "results.json", out_dir / HIDDEN_SCORE_FILE
+    made_with = rule_path.read_text().strip() if rule_path.exists() else "as-trained"
+    if not res_path.exists() or made_with != hidden_score:
         res = _timed(
             timings,
             f"predict {name}",
-            lambda: predict(out_dir / "model.pt", data, PERM_VERSION, "val", progress=True),
+            lambda: predict(
+                out_dir / "model.pt", data, PERM_VERSION, "val", progress=True, hidden_score=hidden_score
+            ),
         )
         write_results(res, res_path)
+        write_text_atomic(rule_path, hidden_score + "\n")
     st = res_path.stat()
     key = hashlib.sha1(
         (inputs_key + _file_sha1(str(res_path.resolve()), st.st_size, st.st_mtime_ns)).encode()
@@ -172,6 +177,9 @@ class DemoConfig:
     visibility: bool = False
     #: scene-consistent yaw / mirror / scale augmentation in stage 1 (`train.augment`)
     augment: bool = False
+    #: `predict --hidden-score` of the rows with the observability head ("class": a box called hidden
+    #: is scored by its class confidence alone); a decode rule, so committed checkpoints still fit
+    hidden_score: str = "as-trained"
 
     @classmethod
     def quick(cls) -> DemoConfig:
@@ -181,6 +189,12 @@ class DemoConfig:
         """What defines the demo's simulated data (recorded beside it, checked before reuse)."""
         return {"scenes": self.scenes, "seed": self.seed, "n_keyframes": self.n_keyframes,
                 "traffic": self.traffic, "sweeps": self.lidar_sweeps > 1}  # fmt: skip
+
+    def hidden_score_of(self, ablation: str) -> str:
+        """`hidden_score` where the row has the observability head, "as-trained" elsewhere."""
+        from .core.ablations import ABLATIONS
+
+        return self.hidden_score if ABLATIONS[ablation]["observability_head"] else "as-trained"
 
     def overrides_for(self, ablation: str) -> dict:
         """The model overrides of one row: `model_overrides` with the input switches merged into
@@ -204,6 +218,8 @@ class DemoError(BeyondSightError):
     """The demo would do something the user has not asked for (hours of training)."""
 
 
+#: beside a row's results.json: the `predict --hidden-score` rule it was decoded with
+HIDDEN_SCORE_FILE = "hidden_score.txt"
 #: beside the demo's data: `DemoConfig.data_key` of the configuration that simulated it
 DATA_KEY_FILE = "demo_data.json"
 
@@ -277,9 +293,15 @@ def demo(
     from .viz.stats import error_growth, occlusion_stats, retention_curves
 
     cfg = cfg or DemoConfig()
-    if cfg.traffic not in TRAFFIC_PRESETS or cfg.lidar_sweeps < 1 or cfg.scenes < 2:
+    if (
+        cfg.traffic not in TRAFFIC_PRESETS
+        or cfg.lidar_sweeps < 1
+        or cfg.scenes < 2
+        or (cfg.hidden_score not in HIDDEN_SCORES)
+    ):
         raise DemoError(f"demo: traffic {cfg.traffic!r} (one of {sorted(TRAFFIC_PRESETS)}), lidar_sweeps "
-                        f"{cfg.lidar_sweeps} (>= 1), scenes {cfg.scenes} (>= 2: a train and a val split)")  # fmt: skip
+                        f"{cfg.lidar_sweeps} (>= 1), scenes {cfg.scenes} (>= 2: a train and a val split), "
+                        f"hidden_score {cfg.hidden_score!r} (one of {', '.join(HIDDEN_SCORES)})")  # fmt: skip
     work = Path(work_dir)
     work.mkdir(parents=True, exist_ok=True)
     data = work / "data"
@@ -369,7 +391,8 @@ def demo(
         timed(f"train {len(jobs)} models", lambda: _run_pool(_train_job, jobs, cfg.parallel))
     # scoring is single-threaded per model: one model per core
     inputs_key = _scoring_inputs_key(gt, tol)
-    score_jobs = [(name, str(work / name), str(data), gt, tol, inputs_key) for name, _, _ in runs]
+    score_jobs = [(name, str(work / name), str(data), gt, tol, inputs_key, cfg.hidden_score_of(ablation))
+                  for name, ablation, _ in runs]  # fmt: skip
     scored = timed(
         f"score {len(runs)} models",
         lambda: _run_pool(_score_job, score_jobs, min(cfg.parallel, os.cpu_count() or 1)),
@@ -410,6 +433,7 @@ def demo(
         [f"the {cfg.traffic} class mix"]
         + ["a visibility raster"] * cfg.visibility
         + ["augmentation"] * cfg.augment
+        + ["boxes called hidden scored by class confidence alone"] * (cfg.hidden_score == "class")
     )
     data_note = (f"the embedded simulator, one seed ({cfg.seed}), {cfg.scenes} scenes of {cfg.n_keyframes} keyframes at "
                  f"2 Hz, {lidar} (radar: point counts only), no cameras, {', '.join(extras)}; val: {n_val} scenes, "
