@@ -140,6 +140,9 @@ def test_committed_checkpoint_only_for_its_annotations_and_model_revision(tmp_pa
     assert not checkpoint_fit(ckpt, DemoConfig(scenes=8), data, "v").ok
     assert not checkpoint_fit(ckpt, DemoConfig(stage1_epochs=3.0), data, "v").ok  # another schedule
     assert not checkpoint_fit(ckpt, DemoConfig(model_overrides={}), data, "v").ok
+    assert not checkpoint_fit(ckpt, DemoConfig(encoder_lr_mult=(1.0, 0.1)), data, "v").ok
+    _file_sha1.cache_clear()
+    assert checkpoint_fit(ckpt, DemoConfig(hidden_score="class"), data, "v").ok  # a decode rule only
     (ckpt.parent / "meta.json").write_text(json.dumps(meta | {"model_revision": 1}))
     ok, reason = fit()
     assert not ok and reason.startswith("model code revision 1")  # trained with older model code
@@ -272,7 +275,7 @@ def test_demo_command_line_sets_the_configuration(monkeypatch: pytest.MonkeyPatc
     monkeypatch.setattr(demo_module, "demo", lambda work, cfg, **kw: seen.update(cfg=cfg, **kw))
     main(["demo", "--work-dir", "w", "--scenes", "160", "--traffic", "nuscenes", "--lidar-sweeps", "5",
           "--visibility", "--augment", "--stage1-epochs", "3", "--model-override", 'bev={"subcell":true}',
-          "--hidden-score", "class"])  # fmt: skip
+          "--hidden-score", "class", "--encoder-lr-mult", "1", "0.1"])  # fmt: skip
     cfg = seen["cfg"]
     assert (cfg.scenes, cfg.traffic, cfg.lidar_sweeps, cfg.visibility, cfg.augment) == (
         160,
@@ -282,7 +285,7 @@ def test_demo_command_line_sets_the_configuration(monkeypatch: pytest.MonkeyPatc
         True,
     )
     assert (cfg.stage1_epochs, cfg.stage2_epochs) == (3.0, DemoConfig().stage2_epochs)
-    assert cfg.hidden_score == "class"
+    assert cfg.hidden_score == "class" and cfg.encoder_lr_mult == (1.0, 0.1)
     assert cfg.model_overrides == DemoConfig().model_overrides | {"bev": {"subcell": True}}
     main(["demo", "--work-dir", "w", "--quick"])
     assert seen["cfg"] == DemoConfig.quick()

@@ -289,6 +289,8 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--visibility", action="store_true",
                    help="the free / unknown visibility raster as input, and the fusion decoder's visibility evidence")  # fmt: skip
     g.add_argument("--augment", action="store_true", help="scene-consistent augmentation in stage 1")
+    g.add_argument("--encoder-lr-mult", type=float, nargs=2, metavar=("STAGE1", "STAGE2"), default=None,
+                   help="the input encoder's learning-rate share per stage (train --encoder-lr-mult; None: 0.5 0.1)")  # fmt: skip
     g.add_argument("--stage1-epochs", type=float, default=None, help="None: 8 (1 with --quick)")
     g.add_argument("--stage2-epochs", type=float, default=None, help="None: 3 (0.5 with --quick)")
     p.add_argument("--hidden-score", choices=HIDDEN_SCORES, default="as-trained",
@@ -307,7 +309,8 @@ def _run_demo(args: argparse.Namespace) -> None:
     cfg = DemoConfig.quick() if args.quick else DemoConfig()
     if args.ablations is not None:
         cfg = replace(cfg, ablations=tuple(a for a in args.ablations.split(",") if a))
-    given = {"scenes": args.scenes, "stage1_epochs": args.stage1_epochs, "stage2_epochs": args.stage2_epochs}
+    given = {"scenes": args.scenes, "stage1_epochs": args.stage1_epochs, "stage2_epochs": args.stage2_epochs,
+             "encoder_lr_mult": None if args.encoder_lr_mult is None else tuple(args.encoder_lr_mult)}  # fmt: skip
     cfg = replace(
         cfg,
         **{k: v for k, v in given.items() if v is not None},

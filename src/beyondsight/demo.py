@@ -177,6 +177,8 @@ class DemoConfig:
     visibility: bool = False
     #: scene-consistent yaw / mirror / scale augmentation in stage 1 (`train.augment`)
     augment: bool = False
+    #: the input encoder's learning-rate share in stage 1 and stage 2 (`train --encoder-lr-mult`)
+    encoder_lr_mult: tuple[float, float] = (0.5, 0.1)
     #: `predict --hidden-score` of the rows with the observability head ("class": a box called hidden
     #: is scored by its class confidence alone); a decode rule, so committed checkpoints still fit
     hidden_score: str = "as-trained"
@@ -370,7 +372,8 @@ def demo(
                 why = f"the committed checkpoint does not fit: {fit.reason}"
             tc = TrainConfig(ablation=ablation, stage1_epochs=cfg.stage1_epochs, stage2_epochs=cfg.stage2_epochs,
                              max_steps=cfg.max_steps, batch_size=cfg.batch_size, seed=cfg.seed,
-                             model_overrides=cfg.overrides_for(ablation), augment=cfg.augment)  # fmt: skip
+                             model_overrides=cfg.overrides_for(ablation), augment=cfg.augment,
+                             backbone_mult_stage1=cfg.encoder_lr_mult[0], backbone_mult_stage2=cfg.encoder_lr_mult[1])  # fmt: skip
             jobs.append((str(data), version, str(out_dir), tc))
             plan.append((name, why))
             sources[name] = f"trained in this run ({why})"
@@ -524,9 +527,11 @@ def checkpoint_fit(
         cfg.max_steps,
         cfg.overrides_for(ablation),
         cfg.augment,
+        tuple(cfg.encoder_lr_mult),
     )
     keys = ("stage1_epochs", "stage2_epochs", "batch_size", "max_steps", "model_overrides")
-    trained = (*(tc.get(k) for k in keys), tc.get("augment", False))
+    encoder = (tc.get("backbone_mult_stage1", 0.5), tc.get("backbone_mult_stage2", 0.1))  # older: defaults
+    trained = (*(tc.get(k) for k in keys), tc.get("augment", False), encoder)
     if trained != schedule:
         return CheckpointFit(False, "trained with another schedule or model overrides")
     made_for = {"traffic": "default", "sweeps": False} | m  # checkpoints from before those options
