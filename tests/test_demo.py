@@ -303,3 +303,50 @@ def test_demo_refuses_a_bad_configuration_in_one_line(tmp_path: Path, capsys: py
     assert main(["demo", "--work-dir", str(tmp_path / "w"), "--lidar-sweeps", "0"]) == 2
     assert "lidar_sweeps 0 (>= 1)" in capsys.readouterr().err
     assert not (tmp_path / "w").exists()  # refused before anything is written
+
+
+def test_large_preset_has_its_own_checkpoints_and_trains_what_it_checks(tmp_path: Path) -> None:
+    from dataclasses import asdict
+
+    from beyondsight.demo import CHECKPOINTS, DEMO_OVERRIDES, checkpoint_fit, checkpoint_meta
+
+    large, default = DemoConfig.large(), DemoConfig()
+    assert default.checkpoint_dir("beyondsight") == CHECKPOINTS / "beyondsight"  # the committed rows stay
+    assert large.checkpoint_dir("beyondsight") == CHECKPOINTS / "large" / "beyondsight"
+    tc = large.train_config("beyondsight")
+    assert (tc.stage1_epochs, tc.stage2_epochs, tc.augment) == (3.0, 0.5, True)
+    assert (tc.backbone_mult_stage1, tc.backbone_mult_stage2) == (1.0, 0.1)
+    assert tc.model_overrides["loss"] == DEMO_OVERRIDES["loss"] | {"uncarried_hidden": "ignore"}
+    assert tc.model_overrides["bev"] == {"lidar_sweeps": 5, "sweep_features": True, "visibility": True,
+                                         "subcell": True}  # fmt: skip
+    assert tc.model_overrides["visibility_evidence"] and "visibility_evidence" not in (
+        large.train_config("baseline").model_overrides
+    )
+    assert DEMO_OVERRIDES["loss"] == {"plan_cls_loss": "ce"}  # not changed in place by the preset
+    # what the preset trains is what its committed-checkpoint check accepts, and nothing else
+    data = tmp_path / "data"
+    (data / "v").mkdir(parents=True)
+    (data / "v" / "sample_annotation.json").write_text(json.dumps(_annotations(50)))
+    ckpt = tmp_path / "c" / "model.pt"
+    ckpt.parent.mkdir()
+    (ckpt.parent / "meta.json").write_text(json.dumps(checkpoint_meta(large, data, "v", asdict(tc))))
+    assert checkpoint_fit(ckpt, large, data, "v", "beyondsight").ok
+    assert not checkpoint_fit(ckpt, large, data, "v", "baseline").ok  # no visibility evidence there
+    assert not checkpoint_fit(ckpt, default, data, "v", "beyondsight").ok
+
+
+def test_demo_command_line_preset(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture) -> None:
+    import beyondsight.demo as demo_module
+    from beyondsight.cli import main
+
+    seen = {}
+    monkeypatch.setattr(demo_module, "demo", lambda work, cfg, **kw: seen.update(cfg=cfg, **kw))
+    main(["demo", "--work-dir", "w", "--preset", "large"])
+    assert seen["cfg"] == DemoConfig.large()
+    main(["demo", "--work-dir", "w", "--preset", "large", "--hidden-score", "as-trained", "--ablations", ""])
+    assert (seen["cfg"].hidden_score, seen["cfg"].ablations) == ("as-trained", ())
+    assert seen["cfg"].scenes == 160 and seen["cfg"].checkpoint_set == "large"
+    main(["demo", "--work-dir", "w"])
+    assert seen["cfg"] == DemoConfig()  # no flag given: the defaults, untouched
+    assert main(["demo", "--work-dir", "w", "--quick", "--preset", "large"]) == 2
+    assert "--quick and --preset large" in capsys.readouterr().err

@@ -263,6 +263,9 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="the whole chain on the simulator, with a report")
     p.add_argument("--work-dir", required=True)
     p.add_argument("--quick", action="store_true", help="a small configuration (minutes)")
+    p.add_argument("--preset", choices=("default", "large"), default="default",
+                   help="large: 160 scenes of the nuScenes-like mix with sweeps, visibility and augmentation "
+                        "(demo.DemoConfig.large; its committed rows lie under checkpoints/large/)")  # fmt: skip
     p.add_argument(
         "--retrain", action="store_true", help="train the models even if checkpoints are committed"
     )
@@ -282,18 +285,20 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
         "the committed checkpoints are for the default configuration)"
     )
     g.add_argument("--scenes", type=int, default=None, help="scenes to simulate (None: 40, 8 with --quick)")
-    g.add_argument("--traffic", choices=TRAFFIC_CHOICES, default="default",
+    g.add_argument("--traffic", choices=TRAFFIC_CHOICES, default=None,
                    help="class mix: the default, or one closer to nuScenes' (docs/simulator.md)")  # fmt: skip
-    g.add_argument("--lidar-sweeps", type=int, default=1, metavar="N",
-                   help="LiDAR sweeps per keyframe the models aggregate (> 1 also simulates the 10 Hz sweeps)")  # fmt: skip
-    g.add_argument("--visibility", action="store_true",
+    g.add_argument("--lidar-sweeps", type=int, default=None, metavar="N",
+                   help="LiDAR sweeps per keyframe the models aggregate (> 1 also simulates the 10 Hz sweeps; None: 1)")  # fmt: skip
+    g.add_argument("--visibility", action="store_true", default=None,
                    help="the free / unknown visibility raster as input, and the fusion decoder's visibility evidence")  # fmt: skip
-    g.add_argument("--augment", action="store_true", help="scene-consistent augmentation in stage 1")
+    g.add_argument(
+        "--augment", action="store_true", default=None, help="scene-consistent augmentation in stage 1"
+    )
     g.add_argument("--encoder-lr-mult", type=float, nargs=2, metavar=("STAGE1", "STAGE2"), default=None,
                    help="the input encoder's learning-rate share per stage (train --encoder-lr-mult; None: 0.5 0.1)")  # fmt: skip
     g.add_argument("--stage1-epochs", type=float, default=None, help="None: 8 (1 with --quick)")
     g.add_argument("--stage2-epochs", type=float, default=None, help="None: 3 (0.5 with --quick)")
-    p.add_argument("--hidden-score", choices=HIDDEN_SCORES, default="as-trained",
+    p.add_argument("--hidden-score", choices=HIDDEN_SCORES, default=None,
                    help="predict --hidden-score of the rows with the observability head (a decode rule: "
                         "committed checkpoints still fit)")  # fmt: skip
     g.add_argument("--model-override", action="append", default=[], metavar="KEY=JSON",
@@ -304,21 +309,20 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
 def _run_demo(args: argparse.Namespace) -> None:
     from dataclasses import replace
 
-    from .demo import DemoConfig, demo
+    from .demo import DemoConfig, DemoError, demo
 
-    cfg = DemoConfig.quick() if args.quick else DemoConfig()
+    if args.quick and args.preset != "default":
+        raise DemoError("demo: --quick and --preset large are two configurations; give one")
+    cfg = DemoConfig.quick() if args.quick else DemoConfig.large() if args.preset == "large" else DemoConfig()
     if args.ablations is not None:
         cfg = replace(cfg, ablations=tuple(a for a in args.ablations.split(",") if a))
     given = {"scenes": args.scenes, "stage1_epochs": args.stage1_epochs, "stage2_epochs": args.stage2_epochs,
-             "encoder_lr_mult": None if args.encoder_lr_mult is None else tuple(args.encoder_lr_mult)}  # fmt: skip
+             "encoder_lr_mult": None if args.encoder_lr_mult is None else tuple(args.encoder_lr_mult),
+             "traffic": args.traffic, "lidar_sweeps": args.lidar_sweeps, "visibility": args.visibility,
+             "augment": args.augment, "hidden_score": args.hidden_score}  # fmt: skip
     cfg = replace(
         cfg,
         **{k: v for k, v in given.items() if v is not None},
-        traffic=args.traffic,
-        lidar_sweeps=args.lidar_sweeps,
-        visibility=args.visibility,
-        augment=args.augment,
-        hidden_score=args.hidden_score,
         model_overrides=cfg.model_overrides | _overrides(args.model_override),
     )
     demo(args.work_dir, cfg, retrain=args.retrain, allow_training=args.allow_training)

@@ -23,11 +23,15 @@ import time
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .core.constants import HIDDEN_SCORES
 from .core.errors import BeyondSightError
 from .core.workers import worker_pool
 from .nuscenes.schema import PERMANENCE_SUFFIX
+
+if TYPE_CHECKING:
+    from .train.config import TrainConfig
 
 #: the versions the demo writes: the simulation and its permanence extension
 SIM_VERSION = "v1.0-sim"
@@ -182,10 +186,40 @@ class DemoConfig:
     #: `predict --hidden-score` of the rows with the observability head ("class": a box called hidden
     #: is scored by its class confidence alone); a decode rule, so committed checkpoints still fit
     hidden_score: str = "as-trained"
+    #: the folder under ``checkpoints/`` that holds this configuration's committed rows ("": the
+    #: default demo's, ``checkpoints/<row>``); each preset has its own, so that its rows can be
+    #: committed one by one while the default demo keeps its own
+    checkpoint_set: str = ""
 
     @classmethod
     def quick(cls) -> DemoConfig:
         return cls(scenes=8, n_keyframes=20, stage1_epochs=1.0, stage2_epochs=0.5, max_steps=60, ablations=())
+
+    @classmethod
+    def large(cls) -> DemoConfig:
+        """160 scenes of the nuScenes-like class mix with 5 sweeps, the visibility raster and
+        augmentation, on the settings that measured best on that data (docs/experiments.md,
+        2026-12-18 and 2026-12-19): the encoder's full learning rate in stage 1, hidden targets no
+        slot carried left out of the loss, boxes called hidden scored by class confidence alone."""
+        overrides = DEMO_OVERRIDES | {"bev": {"subcell": True},
+                                      "loss": DEMO_OVERRIDES["loss"] | {"uncarried_hidden": "ignore"}}  # fmt: skip
+        return cls(scenes=160, stage1_epochs=3.0, stage2_epochs=0.5, model_overrides=overrides, parallel=2,
+                   traffic="nuscenes", lidar_sweeps=5, visibility=True, augment=True, encoder_lr_mult=(1.0, 0.1),
+                   hidden_score="class", checkpoint_set="large")  # fmt: skip
+
+    def checkpoint_dir(self, name: str) -> Path:
+        """Where the committed checkpoint of row ``name`` of this configuration lies."""
+        return CHECKPOINTS / self.checkpoint_set / name
+
+    def train_config(self, ablation: str) -> TrainConfig:
+        """The `TrainConfig` of one row: what the demo trains and what `checkpoint_fit` expects."""
+        from .train.config import TrainConfig
+
+        return TrainConfig(ablation=ablation, stage1_epochs=self.stage1_epochs, stage2_epochs=self.stage2_epochs,
+                           max_steps=self.max_steps, batch_size=self.batch_size, seed=self.seed,
+                           model_overrides=self.overrides_for(ablation), augment=self.augment,
+                           backbone_mult_stage1=self.encoder_lr_mult[0],
+                           backbone_mult_stage2=self.encoder_lr_mult[1])  # fmt: skip
 
     def data_key(self) -> dict:
         """What defines the demo's simulated data (recorded beside it, checked before reuse)."""
@@ -289,7 +323,6 @@ def demo(
     from .permanence.validate import format_quality, tolerance_pairs, validate
     from .sim.population import TRAFFIC_PRESETS
     from .sim.simulate import SimConfig, simulate
-    from .train.loop import TrainConfig
     from .viz.report import NAMES, write_report
     from .viz.scene import plot_scene
     from .viz.stats import error_growth, occlusion_stats, retention_curves
@@ -348,7 +381,7 @@ def demo(
     for name, ablation, version in runs:
         out_dir = work / name
         ckpt = out_dir / "model.pt"
-        committed = CHECKPOINTS / name / "model.pt"
+        committed = cfg.checkpoint_dir(name) / "model.pt"
         fit = None
         if not ckpt.exists() and not retrain and committed.exists():
             fit = checkpoint_fit(committed, cfg, data, version, ablation)
@@ -370,11 +403,7 @@ def demo(
                 why = "no committed checkpoint"
             else:
                 why = f"the committed checkpoint does not fit: {fit.reason}"
-            tc = TrainConfig(ablation=ablation, stage1_epochs=cfg.stage1_epochs, stage2_epochs=cfg.stage2_epochs,
-                             max_steps=cfg.max_steps, batch_size=cfg.batch_size, seed=cfg.seed,
-                             model_overrides=cfg.overrides_for(ablation), augment=cfg.augment,
-                             backbone_mult_stage1=cfg.encoder_lr_mult[0], backbone_mult_stage2=cfg.encoder_lr_mult[1])  # fmt: skip
-            jobs.append((str(data), version, str(out_dir), tc))
+            jobs.append((str(data), version, str(out_dir), cfg.train_config(ablation)))
             plan.append((name, why))
             sources[name] = f"trained in this run ({why})"
     if jobs:
@@ -562,10 +591,12 @@ def export_demo_checkpoint(
     name: str, data: str | os.PathLike[str], trained: str | os.PathLike[str], cfg: DemoConfig | None = None
 ) -> Path:
     """Commit-ready copy of a demo model trained by `beyondsight train` (fp16, with `checkpoint_meta`
-    of the demo configuration ``cfg`` that the data was simulated for; default `DemoConfig()`)."""
+    of the demo configuration ``cfg`` that the data was simulated for, into its `checkpoint_dir`;
+    default `DemoConfig()`)."""
     from .train.loop import export_checkpoint
 
     version = {n: v for n, _, v in MODELS}.get(name, PERM_VERSION)
     train_config = json.loads((Path(trained).parent / "train_config.json").read_text())
-    meta = checkpoint_meta(cfg or DemoConfig(), data, version, train_config)
-    return export_checkpoint(trained, CHECKPOINTS / name / "model.pt", meta)
+    cfg = cfg or DemoConfig()
+    meta = checkpoint_meta(cfg, data, version, train_config)
+    return export_checkpoint(trained, cfg.checkpoint_dir(name) / "model.pt", meta)
