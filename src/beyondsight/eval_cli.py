@@ -1,4 +1,4 @@
-"""The ``export-gt`` and ``evaluate`` subcommands (docs/design.md §5), registered by `add_eval_commands`.
+"""The ``export-gt``, ``evaluate`` and ``bootstrap`` subcommands (docs/design.md §5), registered by `add_eval_commands`.
 
 Outputs are written atomically (a temporary file in the target folder, then `os.replace`), so an
 interrupted run never leaves a half-written gt.json or metrics.json. Bad input is a
@@ -49,8 +49,40 @@ def _run_evaluate(args: argparse.Namespace) -> None:
     print(f"wrote {out}")
 
 
+def _run_bootstrap(args: argparse.Namespace) -> None:
+    from .core.errors import BeyondSightError
+    from .eval.bootstrap import scene_bootstrap
+    from .eval.evaluate import json_safe
+
+    check_output_path(args.out)
+    if not 0 < args.level < 1:
+        raise BeyondSightError(f"bootstrap: --level {args.level}: must lie between 0 and 1")
+    named = {}
+    for item in args.results:
+        name, sep, path = item.partition("=")
+        if not sep or not name or not path:
+            raise BeyondSightError(f"bootstrap: --results {item!r}: give NAME=results.json")
+        named[name] = path
+    boot = scene_bootstrap(args.gt, named, args.tolerance, n=args.n, seed=args.seed,
+                           ignore_rule=args.ignore_rule, progress=True)  # fmt: skip
+    summary = boot.summary(args.level)
+    names = list(named)
+    out = {"level": args.level, "n": args.n, "seed": args.seed, "ignore_rule": args.ignore_rule,
+           "models": summary, "differences": {f"{a} - {b}": boot.difference(a, b, args.level)
+                                              for i, a in enumerate(names) for b in names[i + 1:]}}  # fmt: skip
+    pct = f"{100 * args.level:g} %"
+    for name, metrics in summary.items():
+        print(f"{name}: " + ", ".join(f"{m} {v['value']:.4f} [{v['lo']:.4f}, {v['hi']:.4f}]"
+                                       for m, v in metrics.items()))  # fmt: skip
+    for pair, metrics in out["differences"].items():
+        print(f"{pair}: " + ", ".join(f"{m} {v['value']:+.4f} [{v['lo']:+.4f}, {v['hi']:+.4f}] "
+                                      f"higher in {100 * v['share_higher']:.0f} %" for m, v in metrics.items()))  # fmt: skip
+    print(f"({pct} percentile intervals over {args.n} scene draws)")
+    print(f"wrote {write_json_atomic(args.out, json_safe(out))}")
+
+
 def add_eval_commands(subparsers: argparse._SubParsersAction) -> None:
-    """Register ``export-gt`` and ``evaluate`` on the ``beyondsight`` parser's subparsers."""
+    """Register ``export-gt``, ``evaluate`` and ``bootstrap`` on the ``beyondsight`` parser's subparsers."""
     p = subparsers.add_parser("export-gt", help="write gt.json from a (permanence) version and a split")
     p.add_argument("--dataroot", required=True)
     p.add_argument("--version", required=True)
@@ -80,3 +112,17 @@ def add_eval_commands(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--out", required=True, help="metrics.json to write")
     p.set_defaults(func=_run_evaluate)
+
+    p = subparsers.add_parser(
+        "bootstrap", help="percentile intervals of mAP / mAP_obs / mAP_unobs / L2 over val-scene draws"
+    )
+    p.add_argument("--gt", required=True, help="gt.json (from export-gt)")
+    p.add_argument("--results", required=True, nargs="+", metavar="NAME=RESULTS",
+                   help="results.json of each model, named; every model is scored on the same draws")  # fmt: skip
+    p.add_argument("--tolerance", default=None, help="tolerance.json (default: the paper's coefficients)")
+    p.add_argument("--ignore-rule", choices=IGNORE_RULES, default=DEFAULT_IGNORE_RULE, help="as in evaluate")
+    p.add_argument("--n", type=int, default=200, help="scene draws with replacement")
+    p.add_argument("--seed", type=int, default=0, help="seed of the draws")
+    p.add_argument("--level", type=float, default=0.95, help="coverage of the percentile intervals")
+    p.add_argument("--out", required=True, help="bootstrap.json to write")
+    p.set_defaults(func=_run_bootstrap)

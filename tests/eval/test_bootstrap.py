@@ -1,0 +1,118 @@
+"""The scene bootstrap: its resampling, its identity draw against `evaluate`, its paired differences."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from beyondsight.cli import main
+from beyondsight.eval import evaluate
+from beyondsight.eval.bootstrap import METRICS, _score, resample_scenes, scene_bootstrap
+from beyondsight.eval.tolerance_apply import normalize_tolerance
+
+
+def _case(
+    noise: float, seed: int = 0, n_scenes: int = 6, frames: int = 8
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """``n_scenes`` scenes of cars and pedestrians driving along x, some hidden; the predictions are
+    the GT moved by ``noise`` (m, per box), with scores that fall with the error, a false positive
+    per frame and a plan off by ``noise``."""
+    rng = np.random.default_rng(seed)
+    truth = np.random.default_rng(99)  # the same GT for every noise level
+    samples, results, plans = {}, {}, {}
+    for s in range(n_scenes):
+        actors = [("car" if i % 3 else "pedestrian", truth.uniform(-20, 20), bool(truth.random() > 0.3),
+                   truth.uniform(0.5, 3.0)) for i in range(5)]  # fmt: skip
+        for f in range(frames):
+            tok = f"s{s}f{f}"
+            boxes, preds = [], []
+            for i, (name, y, obs, v) in enumerate(actors):
+                x = -15.0 + v * 0.5 * f
+                boxes.append({"instance_token": f"s{s}i{i}", "translation": [x, y, 1.0],
+                              "size": [0.7, 0.7, 1.7] if name == "pedestrian" else [1.8, 4.0, 1.5],
+                              "rotation": [1.0, 0.0, 0.0, 0.0], "velocity": [v, 0.0], "detection_name": name,
+                              "attribute_name": "", "num_pts": 10 if obs else 0, "observable": obs,
+                              "provenance": "observable" if obs else "interpolated",
+                              "unobs_duration": 0.0 if obs else 1.5, "last_obs_speed": 0.0 if obs else v,
+                              "last_obs_accel": 0.0})  # fmt: skip
+                err = rng.normal(0, noise * (1 if obs else 2), 2)
+                preds.append({"translation": [x + err[0], y + err[1], 1.0], "size": boxes[-1]["size"],
+                              "rotation": [1.0, 0.0, 0.0, 0.0], "velocity": [v, 0.0], "detection_name": name,
+                              "attribute_name": "", "detection_score": float(np.exp(-np.hypot(*err)) * rng.uniform(0.5, 1))})  # fmt: skip
+            preds.append(dict(preds[0], translation=[rng.uniform(-30, 30), rng.uniform(-30, 30), 1.0],
+                              detection_score=float(rng.uniform(0, 0.6))))  # fmt: skip
+            samples[tok] = {"scene": f"scene-{s}", "timestamp": 500_000 * f, "ego_translation": [4.0 * f, 0.0, 0.0],
+                            "ego_rotation": [1.0, 0.0, 0.0, 0.0], "ego_future": [[4.0 * k, 0.0] for k in range(1, 7)],
+                            "ego_future_mask": [f + k < frames for k in range(1, 7)], "command": 2, "boxes": boxes}  # fmt: skip
+            results[tok] = preds
+            plans[tok] = (np.asarray(samples[tok]["ego_future"]) + rng.normal(0, noise, (6, 2))).tolist()
+    return {"meta": {"split": "val"}, "samples": samples}, {"meta": {}, "results": results, "plans": plans}
+
+
+def test_the_identity_draw_is_the_evaluation_itself() -> None:
+    gt, res = _case(0.8)
+    m = evaluate(gt, res)
+    scenes = [f"scene-{s}" for s in range(6)]
+    g1, r1 = resample_scenes(gt, res, scenes)
+    assert len(g1["samples"]) == len(gt["samples"]) and all("~0" in t for t in g1["samples"])
+    got = dict(zip(METRICS, _score(g1, r1, normalize_tolerance(None), "any"), strict=True))
+    want = {"mAP": m["detection"]["nuscenes"]["mAP"], "mAP_obs": m["detection"]["obs"]["mAP"],
+            "mAP_unobs": m["detection"]["unobs"]["mAP"], "L2_avg": m["planning"]["all"]["L2"]["avg"],
+            "collision_all_avg": m["planning"]["all"]["collision_all"]["avg"]}  # fmt: skip
+    assert got == pytest.approx(want, abs=1e-12)
+    assert 0 < want["mAP_unobs"] < want["mAP_obs"] < 1 and want["L2_avg"] > 0
+
+
+def test_a_scene_drawn_twice_is_two_scenes() -> None:
+    gt, res = _case(0.8)
+    one = _score(*resample_scenes(gt, res, ["scene-2"]), normalize_tolerance(None), "any")
+    g2, r2 = resample_scenes(gt, res, ["scene-2", "scene-2"])
+    assert {r["scene"] for r in g2["samples"].values()} == {"scene-2~0", "scene-2~1"}
+    assert len(g2["samples"]) == 16 and set(r2["plans"]) == set(g2["samples"])
+    two = _score(g2, r2, normalize_tolerance(None), "any")
+    # the plan's L2 is a mean over samples: two copies leave it as it is
+    assert two[list(METRICS).index("L2_avg")] == pytest.approx(one[list(METRICS).index("L2_avg")], abs=1e-12)
+    with pytest.raises(ValueError, match="scene 'scene-9'"):
+        resample_scenes(gt, res, ["scene-9"])
+
+
+def test_draws_are_seeded_and_paired() -> None:
+    gt, good = _case(0.3, seed=1)
+    _, bad = _case(1.2, seed=2)
+    boot = scene_bootstrap(gt, {"good": good, "bad": bad}, n=20, seed=3)
+    again = scene_bootstrap(gt, {"good": good, "bad": bad}, n=20, seed=3)
+    np.testing.assert_array_equal(boot.draws["good"], again.draws["good"])
+    s = boot.summary()
+    for m in ("mAP", "mAP_obs", "L2_avg"):
+        assert s["good"][m]["std"] > 0 and s["good"][m]["lo"] <= s["good"][m]["hi"]
+    d = boot.difference("good", "bad")
+    assert d["mAP"]["share_higher"] == 1.0 and d["mAP"]["lo"] > 0  # the better model wins every draw
+    assert d["L2_avg"]["share_higher"] == 0.0 and d["L2_avg"]["hi"] < 0
+    same = boot.difference("good", "good")
+    assert all(v["value"] == 0 and v["lo"] == 0 == v["hi"] and v["share_higher"] == 0 for v in same.values())
+    with pytest.raises(ValueError, match="at least 2 draws"):
+        scene_bootstrap(gt, {"good": good}, n=1)
+
+
+def test_cli_bootstrap(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    gt, good = _case(0.3, seed=1)
+    _, bad = _case(1.2, seed=2)
+    for name, obj in (("gt", gt), ("good", good), ("bad", bad)):
+        (tmp_path / f"{name}.json").write_text(json.dumps(obj))
+    out = tmp_path / "boot.json"
+    args = ["bootstrap", "--gt", str(tmp_path / "gt.json"), "--results", f"good={tmp_path / 'good.json'}",
+            f"bad={tmp_path / 'bad.json'}", "--n", "5", "--out", str(out)]  # fmt: skip
+    assert main(args) in (None, 0)
+    written = json.loads(out.read_text())
+    assert set(written["models"]) == {"good", "bad"} and "good - bad" in written["differences"]
+    assert "good - bad: mAP +" in capsys.readouterr().out
+    assert main([*args[:4], "good.json", "--out", str(out)]) == 2
+    assert "give NAME=results.json" in capsys.readouterr().err
+    assert main([*args[:-2], "--level", "95", "--out", str(out)]) == 2
+    assert "must lie between 0 and 1" in capsys.readouterr().err
+    assert main([*args[:-4], "--n", "1", "--out", str(out)]) == 2
+    assert "at least 2 draws" in capsys.readouterr().err
