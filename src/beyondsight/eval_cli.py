@@ -64,7 +64,7 @@ def _run_bootstrap(args: argparse.Namespace) -> None:
             raise BeyondSightError(f"bootstrap: --results {item!r}: give NAME=results.json")
         named[name] = path
     boot = scene_bootstrap(args.gt, named, args.tolerance, n=args.n, seed=args.seed,
-                           ignore_rule=args.ignore_rule, progress=True)  # fmt: skip
+                           ignore_rule=args.ignore_rule, progress=True, workers=args.workers)  # fmt: skip
     summary = boot.summary(args.level)
     names = list(named)
     out = {"level": args.level, "n": args.n, "seed": args.seed, "ignore_rule": args.ignore_rule,
@@ -124,5 +124,6 @@ def add_eval_commands(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--n", type=int, default=200, help="scene draws with replacement")
     p.add_argument("--seed", type=int, default=0, help="seed of the draws")
     p.add_argument("--level", type=float, default=0.95, help="coverage of the percentile intervals")
+    p.add_argument("--workers", type=int, default=1, help="processes scoring the draws side by side")
     p.add_argument("--out", required=True, help="bootstrap.json to write")
     p.set_defaults(func=_run_bootstrap)

@@ -84,7 +84,7 @@ def test_draws_are_seeded_and_paired() -> None:
     gt, good = _case(0.3, seed=1)
     _, bad = _case(1.2, seed=2)
     boot = scene_bootstrap(gt, {"good": good, "bad": bad}, n=20, seed=3)
-    again = scene_bootstrap(gt, {"good": good, "bad": bad}, n=20, seed=3)
+    again = scene_bootstrap(gt, {"good": good, "bad": bad}, n=20, seed=3, workers=2)
     np.testing.assert_array_equal(boot.draws["good"], again.draws["good"])
     s = boot.summary()
     for m in ("mAP", "mAP_obs", "L2_avg"):

@@ -125,6 +125,16 @@ def _score(
     return np.asarray(out)
 
 
+#: what the forked workers of `scene_bootstrap` read: (gt, results by name, coefficients, rule)
+_SHARED: tuple[Any, ...] = ()
+
+
+def _score_draw(drawn: list[str]) -> list[np.ndarray]:
+    """Every model on one draw (in a forked worker: the inputs come from `_SHARED`)."""
+    g, res, coefficients, ignore_rule = _SHARED
+    return [_score(*resample_scenes(g, r, drawn), coefficients, ignore_rule) for r in res.values()]
+
+
 def scene_bootstrap(
     gt: Mapping[str, Any] | str | os.PathLike[str],
     results: Mapping[str, Mapping[str, Any] | str | os.PathLike[str]],
@@ -133,11 +143,16 @@ def scene_bootstrap(
     seed: int = 0,
     ignore_rule: str = DEFAULT_IGNORE_RULE,
     progress: bool = False,
+    workers: int = 1,
 ) -> Bootstrap:
     """`METRICS` of each model of ``results`` (name -> results.json) on the full split of ``gt``
-    and on ``n`` scene draws with replacement (the same draws for every model; ``seed``)."""
+    and on ``n`` scene draws with replacement (the same draws for every model; ``seed``), in
+    ``workers`` forked processes (the draws and their order do not depend on it)."""
     from tqdm import tqdm
 
+    from beyondsight.core.workers import worker_pool
+
+    global _SHARED
     if n < 2:
         raise EvalInputError(f"bootstrap: n = {n}; at least 2 draws are needed for a spread")
     g = read_json_object(gt, os.fspath(gt) if not isinstance(gt, Mapping) else "gt")
@@ -151,11 +166,24 @@ def scene_bootstrap(
         raise EvalInputError("gt: field 'scene': every sample needs its scene for a scene bootstrap")
     rng = np.random.default_rng(seed)
     picks = rng.integers(0, len(scenes), size=(n, len(scenes)))
+    drawn = [[scenes[j] for j in row] for row in picks]
     value = {name: _score(g, r, coefficients, ignore_rule) for name, r in res.items()}
-    draws = {name: np.zeros((n, len(METRICS))) for name in res}
-    for i in tqdm(range(n), desc="bootstrap", unit="draw", disable=not progress):
-        drawn = [scenes[j] for j in picks[i]]
-        for name, r in res.items():
-            g_i, r_i = resample_scenes(g, r, drawn)
-            draws[name][i] = _score(g_i, r_i, coefficients, ignore_rule)
+    _SHARED = (g, res, coefficients, ignore_rule)
+    try:
+        bar = tqdm(total=n, desc="bootstrap", unit="draw", disable=not progress)
+        if workers > 1:
+            with worker_pool(workers) as pool:
+                rows = []
+                for row in pool.map(_score_draw, drawn, chunksize=4):
+                    rows.append(row)
+                    bar.update()
+        else:
+            rows = []
+            for d in drawn:
+                rows.append(_score_draw(d))
+                bar.update()
+        bar.close()
+    finally:
+        _SHARED = ()
+    draws = {name: np.stack([row[k] for row in rows]) for k, name in enumerate(res)}
     return Bootstrap(tuple(METRICS), value, draws)
