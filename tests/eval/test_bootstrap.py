@@ -11,7 +11,7 @@ import pytest
 
 from beyondsight.cli import main
 from beyondsight.eval import evaluate
-from beyondsight.eval.bootstrap import METRICS, _score, resample_scenes, scene_bootstrap
+from beyondsight.eval.bootstrap import METRICS, _draw_score, _load, resample_scenes, scene_bootstrap
 from beyondsight.eval.tolerance_apply import normalize_tolerance
 
 
@@ -53,29 +53,36 @@ def _case(
     return {"meta": {"split": "val"}, "samples": samples}, {"meta": {}, "results": results, "plans": plans}
 
 
-def test_the_identity_draw_is_the_evaluation_itself() -> None:
-    gt, res = _case(0.8)
-    m = evaluate(gt, res)
-    scenes = [f"scene-{s}" for s in range(6)]
-    g1, r1 = resample_scenes(gt, res, scenes)
-    assert len(g1["samples"]) == len(gt["samples"]) and all("~0" in t for t in g1["samples"])
-    got = dict(zip(METRICS, _score(g1, r1, normalize_tolerance(None), "any"), strict=True))
-    want = {"mAP": m["detection"]["nuscenes"]["mAP"], "mAP_obs": m["detection"]["obs"]["mAP"],
+def _figures(m: dict[str, Any]) -> dict[str, float]:
+    return {"mAP": m["detection"]["nuscenes"]["mAP"], "mAP_obs": m["detection"]["obs"]["mAP"],
             "mAP_unobs": m["detection"]["unobs"]["mAP"], "L2_avg": m["planning"]["all"]["L2"]["avg"],
             "collision_all_avg": m["planning"]["all"]["collision_all"]["avg"]}  # fmt: skip
-    assert got == pytest.approx(want, abs=1e-12)
-    assert 0 < want["mAP_unobs"] < want["mAP_obs"] < 1 and want["L2_avg"] > 0
+
+
+def test_a_draw_scores_as_evaluate_scores_the_resampled_split() -> None:
+    gt, res = _case(0.8)
+    g, models = _load(gt, {"m": res})
+    coefficients = normalize_tolerance(None)
+    scenes = [f"scene-{s}" for s in range(6)]
+    full = dict(zip(METRICS, _draw_score(g, models["m"], np.arange(48), coefficients, "any"), strict=True))
+    assert full == pytest.approx(_figures(evaluate(gt, res)), abs=1e-12)
+    assert 0 < full["mAP_unobs"] < full["mAP_obs"] < 1 and full["L2_avg"] > 0
+    for drawn in (["scene-3", "scene-1", "scene-3", "scene-5", "scene-5", "scene-5"], ["scene-2"]):
+        order = np.concatenate([np.arange(8) + 8 * scenes.index(sc) for sc in drawn])
+        got = dict(zip(METRICS, _draw_score(g, models["m"], order, coefficients, "any"), strict=True))
+        g_d, r_d = resample_scenes(gt, res, drawn)
+        want = _figures(evaluate(g_d, r_d))
+        for key in ("mAP", "mAP_obs", "mAP_unobs"):  # the same arrays in the same order: bit for bit
+            assert got[key] == want[key]
+        assert got["L2_avg"] == pytest.approx(want["L2_avg"], rel=1e-12)
+        assert got["collision_all_avg"] == pytest.approx(want["collision_all_avg"], abs=1e-12)
 
 
 def test_a_scene_drawn_twice_is_two_scenes() -> None:
     gt, res = _case(0.8)
-    one = _score(*resample_scenes(gt, res, ["scene-2"]), normalize_tolerance(None), "any")
     g2, r2 = resample_scenes(gt, res, ["scene-2", "scene-2"])
     assert {r["scene"] for r in g2["samples"].values()} == {"scene-2~0", "scene-2~1"}
-    assert len(g2["samples"]) == 16 and set(r2["plans"]) == set(g2["samples"])
-    two = _score(g2, r2, normalize_tolerance(None), "any")
-    # the plan's L2 is a mean over samples: two copies leave it as it is
-    assert two[list(METRICS).index("L2_avg")] == pytest.approx(one[list(METRICS).index("L2_avg")], abs=1e-12)
+    assert len(g2["samples"]) == 16 and set(r2["plans"]) == set(g2["samples"]) == set(r2["results"])
     with pytest.raises(ValueError, match="scene 'scene-9'"):
         resample_scenes(gt, res, ["scene-9"])
 
@@ -94,6 +101,9 @@ def test_draws_are_seeded_and_paired() -> None:
     assert d["L2_avg"]["share_higher"] == 0.0 and d["L2_avg"]["hi"] < 0
     same = boot.difference("good", "good")
     assert all(v["value"] == 0 and v["lo"] == 0 == v["hi"] and v["share_higher"] == 0 for v in same.values())
+    no_plans = {k: v for k, v in bad.items() if k != "plans"}
+    s = scene_bootstrap(gt, {"no plans": no_plans}, n=5).summary()["no plans"]
+    assert np.isnan(s["L2_avg"]["value"]) and np.isnan(s["L2_avg"]["lo"]) and s["mAP"]["std"] > 0
     with pytest.raises(ValueError, match="at least 2 draws"):
         scene_bootstrap(gt, {"good": good}, n=1)
 

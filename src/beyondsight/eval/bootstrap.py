@@ -1,12 +1,13 @@
 """Scene bootstrap: how far a figure could move on another val split of the same size.
 
 A second training seed measures the training's spread and costs a training; this measures the
-evaluation's, from the files already written. The val scenes are drawn with replacement (each copy
-of a scene gets its own scene name and sample tokens, so that a drawn-twice scene is two scenes to
-every metric, the planner's timeline included), and mAP, mAP_obs, mAP_unobs, L2 and the collision
-rate are recomputed on each draw: Efron and Tibshirani's percentile interval (*An Introduction to
-the Bootstrap*, 1993, ch. 13). Scenes, not samples, are the unit: the samples of one scene are
-strongly correlated (the same actors, the same occlusions).
+evaluation's, from the files already written. The val scenes are drawn with replacement and mAP,
+mAP_obs, mAP_unobs, L2 and the collision rate are recomputed on each draw: Efron and Tibshirani's
+percentile interval (*An Introduction to the Bootstrap*, 1993, ch. 13). Scenes, not samples, are
+the unit: the samples of one scene are strongly correlated (the same actors, the same occlusions).
+A draw is scored on the arrays loaded once (`resample_scenes` builds the same split as files, with a
+copy of a scene renamed, and `evaluate` on it gives the same detection figures; the tests hold the
+two together); the plan's figures are means over samples, each sample's error its own.
 
 Every model is scored on the same draws, so the spread of a *difference* between two models is
 paired: ``difference(a, b)`` says in what share of the draws ``a`` beats ``b``. No library does a
@@ -17,27 +18,24 @@ paired bootstrap over nuScenes scenes, hence this module; the metrics are `detec
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
 import numpy as np
 
 from beyondsight.core.constants import DEFAULT_IGNORE_RULE
-from beyondsight.eval.detection import evaluate_subsets, subset_specs
-from beyondsight.eval.inputs import EvalInputError, load_inputs
+from beyondsight.core.types import NDArrayFloat, NDArrayInt
+from beyondsight.eval.detection import check_ignore_rule, evaluate_subsets, subset_specs
+from beyondsight.eval.inputs import EvalInputError, GroundTruth, PredBoxes, load_gt, load_results
 from beyondsight.eval.json_fields import read_json_object
-from beyondsight.eval.planning import evaluate_planning
+from beyondsight.eval.optional_inputs import PLAN_STEPS, load_plans
+from beyondsight.eval.planning import by_horizon, complete_samples, plan_errors
 from beyondsight.eval.tolerance_apply import gt_tolerance, normalize_tolerance
 
-#: (name, reader of one evaluation): detection subsets by their mAP, planning by L2 and collisions
-METRICS: dict[str, Callable[[dict[str, Any]], float]] = {
-    "mAP": lambda m: m["detection"]["nuscenes"]["mAP"],
-    "mAP_obs": lambda m: m["detection"]["obs"]["mAP"],
-    "mAP_unobs": lambda m: m["detection"]["unobs"]["mAP"],
-    "L2_avg": lambda m: m["planning"]["all"]["L2"]["avg"],
-    "collision_all_avg": lambda m: m["planning"]["all"]["collision_all"]["avg"],
-}
+#: the figures each draw recomputes (`Bootstrap.metrics`): the devkit subset's mAP, the paper's
+#: obs / unobs mAP, and the plan's L2 and collision rate against all GT boxes, each the "avg" column
+METRICS: tuple[str, ...] = ("mAP", "mAP_obs", "mAP_unobs", "L2_avg", "collision_all_avg")
 #: separates a scene's name (and a sample's token) from the number of its copy in a draw
 COPY_MARK = "~"
 
@@ -52,26 +50,39 @@ class Bootstrap:
     draws: dict[str, np.ndarray]
 
     def summary(self, level: float = 0.95) -> dict[str, dict[str, dict[str, float]]]:
-        """``{model: {metric: {"value", "std", "lo", "hi"}}}``: the percentile interval at ``level``."""
-        q = 50 * (1 - level), 50 * (1 + level)
+        """``{model: {metric: {"value", "std", "lo", "hi"}}}``: the percentile interval at ``level``
+        (NaN for a figure the model has not, e.g. L2 without plans)."""
         out: dict[str, dict[str, dict[str, float]]] = {}
         for model, draws in self.draws.items():
-            lo, hi = np.nanpercentile(draws, q, axis=0)
-            std = np.nanstd(draws, axis=0, ddof=1)
-            out[model] = {m: {"value": float(self.value[model][i]), "std": float(std[i]), "lo": float(lo[i]),
-                              "hi": float(hi[i])} for i, m in enumerate(self.metrics)}  # fmt: skip
+            lo, hi, std = _spread(draws, level)
+            out[model] = {m: {"value": float(self.value[model][i]), "std": std[i], "lo": lo[i], "hi": hi[i]}
+                          for i, m in enumerate(self.metrics)}  # fmt: skip
         return out
 
     def difference(self, a: str, b: str, level: float = 0.95) -> dict[str, dict[str, float]]:
         """``a`` minus ``b`` per metric, paired over the same draws: the full-split difference, its
         percentile interval and the share of draws where ``a`` is higher."""
-        q = 50 * (1 - level), 50 * (1 + level)
         d = self.draws[a] - self.draws[b]
-        lo, hi = np.nanpercentile(d, q, axis=0)
-        share = np.nanmean(d > 0, axis=0)
+        lo, hi, _ = _spread(d, level)
         full = self.value[a] - self.value[b]
-        return {m: {"value": float(full[i]), "lo": float(lo[i]), "hi": float(hi[i]), "share_higher": float(share[i])}
+        return {m: {"value": float(full[i]), "lo": lo[i], "hi": hi[i],
+                    "share_higher": float(np.mean(d[:, i] > 0)) if np.isfinite(d[:, i]).any() else np.nan}
                 for i, m in enumerate(self.metrics)}  # fmt: skip
+
+
+def _spread(draws: np.ndarray, level: float) -> tuple[list[float], list[float], list[float]]:
+    """Per column of ``draws`` (n, metrics): the percentile interval at ``level`` and the standard
+    deviation over the finite draws; NaN for a column with fewer than two."""
+    rows = []
+    for col in draws.T:
+        x = col[np.isfinite(col)]
+        if len(x) < 2:
+            rows.append((np.nan, np.nan, np.nan))
+        else:
+            lo, hi = np.percentile(x, [50 * (1 - level), 50 * (1 + level)])
+            rows.append((float(lo), float(hi), float(np.std(x, ddof=1))))
+    lo, hi, std = (list(c) for c in zip(*rows, strict=True))
+    return lo, hi, std
 
 
 def resample_scenes(
@@ -104,35 +115,87 @@ def resample_scenes(
     return {"samples": samples, "meta": gt.get("meta", {})}, out_res
 
 
-def _score(
-    gt: Mapping[str, Any], results: Mapping[str, Any], coefficients: Any, ignore_rule: str
+def _regroup(sample: NDArrayInt, n_samples: int, order: NDArrayInt) -> tuple[NDArrayInt, NDArrayInt]:
+    """Rows of the records of the samples ``order`` (old indices, repeats allowed), sample by sample
+    and in their own order within a sample, and each row's new sample index."""
+    by_sample = np.argsort(sample, kind="stable")
+    counts = np.bincount(sample, minlength=n_samples)
+    starts = np.cumsum(counts) - counts
+    lengths = counts[order]
+    new_sample = np.repeat(np.arange(len(order)), lengths)
+    offset = np.arange(int(lengths.sum())) - np.repeat(np.cumsum(lengths) - lengths, lengths)
+    return by_sample[np.repeat(starts[order], lengths) + offset], new_sample
+
+
+def _take(arrays: Any, order: NDArrayInt, n_samples: int) -> Any:
+    """A struct-of-arrays (`GTBoxes`, `PredBoxes`, `BikeRacks`) of the samples ``order``."""
+    rows, new_sample = _regroup(arrays.sample, n_samples, order)
+    parts = {f.name: getattr(arrays, f.name)[rows] for f in fields(arrays) if f.name != "sample"}
+    return replace(arrays, sample=new_sample, **parts)
+
+
+@dataclass(frozen=True)
+class _Model:
+    """One model's predictions, loaded once, and its plan's errors per sample (None without plans)."""
+
+    preds: PredBoxes
+    plan_l2: NDArrayFloat | None  # (S, 6), NaN where the sample is not scored
+    plan_collision: NDArrayFloat | None  # (S, 6) collisions with any GT box the logged path has not
+
+
+def _load(
+    gt: Mapping[str, Any], results: Mapping[str, Mapping[str, Any]]
+) -> tuple[GroundTruth, dict[str, _Model]]:
+    """The ground truth and every model's inputs, read and checked once (as `evaluate` reads them)."""
+    plans = any("plans" in r for r in results.values())
+    g = load_gt(gt, need=("timeline", "ego_futures") if plans else ())
+    models = {}
+    for name, r in results.items():
+        preds = load_results(r, g, name)
+        l2 = coll = None
+        if "plans" in r:
+            idx = np.flatnonzero(complete_samples(g))
+            l2, coll = (
+                np.full((len(g.sample_tokens), PLAN_STEPS), np.nan),
+                np.full((len(g.sample_tokens), PLAN_STEPS), np.nan),
+            )
+            l2[idx], _, c_all = plan_errors(g, load_plans(r["plans"], g.sample_tokens), idx)
+            coll[idx] = c_all
+        models[name] = _Model(preds, l2, coll)
+    return g, models
+
+
+def _draw_score(
+    g: GroundTruth, model: _Model, order: NDArrayInt, coefficients: Any, ignore_rule: str
 ) -> np.ndarray:
-    """`METRICS` of one split: detection on nuscenes / obs / unobs, planning where there are plans
-    (NaN otherwise)."""
-    inputs = load_inputs(gt, results)
-    g = inputs.gt
-    specs = subset_specs(g, gt_tolerance(g.boxes, coefficients), ("nuscenes", "obs", "unobs"), ignore_rule)
-    m: dict[str, Any] = {"detection": evaluate_subsets(g, inputs.preds, specs, ignore_rule)}
-    if inputs.plans is not None:
-        m["planning"] = evaluate_planning(g, inputs.plans)
-    out = []
-    for read in METRICS.values():
-        try:
-            value = read(m)
-        except KeyError:
-            value = None
-        out.append(np.nan if value is None else float(value))
-    return np.asarray(out)
+    """`METRICS` of one model on the split made of the samples ``order`` (old indices, repeated for
+    a scene drawn more than once): detection on the resampled arrays, exactly as `evaluate` scores
+    that split; planning as the mean of the samples' own errors (a plan's error depends on its
+    sample alone)."""
+    n = len(g.sample_tokens)
+    drawn = GroundTruth(tuple(f"{g.sample_tokens[s]}{COPY_MARK}{i}" for i, s in enumerate(order)),
+                        g.ego_translation[order], _take(g.boxes, order, n), _take(g.bike_racks, order, n))  # fmt: skip
+    specs = subset_specs(
+        drawn, gt_tolerance(drawn.boxes, coefficients), ("nuscenes", "obs", "unobs"), ignore_rule
+    )
+    det = evaluate_subsets(drawn, _take(model.preds, order, n), specs, ignore_rule)
+    out = [det["nuscenes"]["mAP"], det["obs"]["mAP"], det["unobs"]["mAP"], np.nan, np.nan]
+    if model.plan_l2 is not None:
+        scored = order[np.isfinite(model.plan_l2[order, 0])]
+        if len(scored):
+            out[3] = by_horizon(model.plan_l2[scored].mean(axis=0))["avg"]
+            out[4] = by_horizon(model.plan_collision[scored].mean(axis=0))["avg"]
+    return np.asarray([np.nan if v is None else float(v) for v in out])
 
 
-#: what the forked workers of `scene_bootstrap` read: (gt, results by name, coefficients, rule)
+#: what the forked workers of `scene_bootstrap` read: (gt, models, coefficients, rule)
 _SHARED: tuple[Any, ...] = ()
 
 
-def _score_draw(drawn: list[str]) -> list[np.ndarray]:
+def _score_draw(order: NDArrayInt) -> list[np.ndarray]:
     """Every model on one draw (in a forked worker: the inputs come from `_SHARED`)."""
-    g, res, coefficients, ignore_rule = _SHARED
-    return [_score(*resample_scenes(g, r, drawn), coefficients, ignore_rule) for r in res.values()]
+    g, models, coefficients, ignore_rule = _SHARED
+    return [_draw_score(g, m, order, coefficients, ignore_rule) for m in models.values()]
 
 
 def scene_bootstrap(
@@ -153,37 +216,40 @@ def scene_bootstrap(
     from beyondsight.core.workers import worker_pool
 
     global _SHARED
+    check_ignore_rule(ignore_rule)
     if n < 2:
         raise EvalInputError(f"bootstrap: n = {n}; at least 2 draws are needed for a spread")
-    g = read_json_object(gt, os.fspath(gt) if not isinstance(gt, Mapping) else "gt")
+    g_raw = read_json_object(gt, os.fspath(gt) if not isinstance(gt, Mapping) else "gt")
     res = {
         name: read_json_object(r, os.fspath(r) if not isinstance(r, Mapping) else name)
         for name, r in results.items()
     }
     coefficients = normalize_tolerance(tolerance)
-    scenes = list(dict.fromkeys(rec.get("scene") for rec in g["samples"].values()))
-    if None in scenes:
+    g, models = _load(g_raw, res)
+    scene_of = [g_raw["samples"][t].get("scene") for t in g.sample_tokens]
+    if None in scene_of:
         raise EvalInputError("gt: field 'scene': every sample needs its scene for a scene bootstrap")
+    scenes = list(dict.fromkeys(scene_of))
+    samples_of = [np.flatnonzero(np.asarray(scene_of, dtype=object) == sc) for sc in scenes]
     rng = np.random.default_rng(seed)
     picks = rng.integers(0, len(scenes), size=(n, len(scenes)))
-    drawn = [[scenes[j] for j in row] for row in picks]
-    value = {name: _score(g, r, coefficients, ignore_rule) for name, r in res.items()}
-    _SHARED = (g, res, coefficients, ignore_rule)
+    orders = [np.concatenate([samples_of[j] for j in row]) for row in picks]
+    full = np.arange(len(g.sample_tokens))
+    value = {name: _draw_score(g, m, full, coefficients, ignore_rule) for name, m in models.items()}
+    _SHARED = (g, models, coefficients, ignore_rule)
+    rows: list[list[np.ndarray]] = []
     try:
-        bar = tqdm(total=n, desc="bootstrap", unit="draw", disable=not progress)
-        if workers > 1:
-            with worker_pool(workers) as pool:
-                rows = []
-                for row in pool.map(_score_draw, drawn, chunksize=4):
-                    rows.append(row)
+        with tqdm(total=n, desc="bootstrap", unit="draw", disable=not progress) as bar:
+            if workers > 1:
+                with worker_pool(workers) as pool:
+                    for row in pool.map(_score_draw, orders, chunksize=4):
+                        rows.append(row)
+                        bar.update()
+            else:
+                for order in orders:
+                    rows.append(_score_draw(order))
                     bar.update()
-        else:
-            rows = []
-            for d in drawn:
-                rows.append(_score_draw(d))
-                bar.update()
-        bar.close()
     finally:
         _SHARED = ()
-    draws = {name: np.stack([row[k] for row in rows]) for k, name in enumerate(res)}
-    return Bootstrap(tuple(METRICS), value, draws)
+    draws = {name: np.stack([row[k] for row in rows]) for k, name in enumerate(models)}
+    return Bootstrap(METRICS, value, draws)

@@ -173,7 +173,7 @@ def high_occlusion_samples(gt: GroundTruth) -> NDArrayBool:
     return out
 
 
-def _cumulative(per_step: NDArrayFloat) -> dict[str, float]:
+def by_horizon(per_step: NDArrayFloat) -> dict[str, float]:
     """VAD convention: the value at T is the mean of the per-step values up to step 2T; plus avg."""
     out = {h: float(np.mean(per_step[:k])) for h, k in HORIZONS.items()}
     out["avg"] = float(np.mean([out[h] for h in HORIZONS]))
@@ -190,12 +190,7 @@ def evaluate_planning(
     unknown = [s for s in subsets if s not in PLANNING_SUBSETS]
     if unknown:
         raise ValueError(f"unknown planning subset {unknown[0]!r}; known: {', '.join(PLANNING_SUBSETS)}")
-    timeline: Timeline = gt.require("timeline", "planning")
-    ego: EgoFutures = gt.require("ego_futures", "planning")
-    fut, mask, ego_yaw = ego.xy, ego.valid, ego.yaw
-    complete = mask.all(axis=1)
-    for k in range(1, PLAN_STEPS + 1):
-        complete &= timeline.later(k) >= 0
+    complete = complete_samples(gt)
     out: dict[str, dict[str, Any]] = {}
     for name in subsets:
         sel = complete if name == "all" else complete & high_occlusion_samples(gt)
@@ -204,16 +199,37 @@ def evaluate_planning(
             nan = {h: np.nan for h in (*HORIZONS, "avg")}
             out[name] = {"num_samples": 0, "L2": nan, "collision_obs": dict(nan), "collision_all": dict(nan)}
             continue
-        l2 = np.hypot(*(plans[idx] - fut[idx]).transpose(2, 0, 1))  # (n, 6)
-        p_obs, p_all = collisions(gt, timeline, ego_yaw, idx, plans[idx])
-        g_obs, g_all = collisions(gt, timeline, ego_yaw, idx, fut[idx])
+        l2, c_obs, c_all = plan_errors(gt, plans, idx)
         out[name] = {
             "num_samples": len(idx),
-            "L2": _cumulative(l2.mean(axis=0)),
-            "collision_obs": _cumulative((p_obs & ~g_obs).mean(axis=0)),
-            "collision_all": _cumulative((p_all & ~g_all).mean(axis=0)),
+            "L2": by_horizon(l2.mean(axis=0)),
+            "collision_obs": by_horizon(c_obs.mean(axis=0)),
+            "collision_all": by_horizon(c_all.mean(axis=0)),
         }
     return out
+
+
+def complete_samples(gt: GroundTruth) -> NDArrayBool:
+    """(S,) the samples planning is scored on: a whole 3 s ego future, within the scene."""
+    timeline: Timeline = gt.require("timeline", "planning")
+    complete = gt.require("ego_futures", "planning").valid.all(axis=1)
+    for k in range(1, PLAN_STEPS + 1):
+        complete &= timeline.later(k) >= 0
+    return complete
+
+
+def plan_errors(
+    gt: GroundTruth, plans: NDArrayFloat, idx: NDArrayInt
+) -> tuple[NDArrayFloat, NDArrayBool, NDArrayBool]:
+    """Per sample of ``idx`` and step: the plan's L2 error (n, 6) and its collisions with the
+    observable and with all GT boxes that the logged ego path does not have (n, 6)."""
+    timeline: Timeline = gt.require("timeline", "planning")
+    ego: EgoFutures = gt.require("ego_futures", "planning")
+    fut, ego_yaw = ego.xy, ego.yaw
+    l2 = np.hypot(*(plans[idx] - fut[idx]).transpose(2, 0, 1))
+    p_obs, p_all = collisions(gt, timeline, ego_yaw, idx, plans[idx])
+    g_obs, g_all = collisions(gt, timeline, ego_yaw, idx, fut[idx])
+    return l2, p_obs & ~g_obs, p_all & ~g_all
 
 
 def constant_velocity_plans(gt: GroundTruth) -> dict[str, Any]:
