@@ -31,6 +31,7 @@ def test_demo_quick_end_to_end(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) 
         visibility=True,
         augment=True,
         hidden_score="class",
+        bootstrap_draws=4,
     )
     report = demo(tmp_path / "w", cfg, retrain=True, log=logs.append)
     work = tmp_path / "w"
@@ -70,11 +71,26 @@ def test_demo_quick_end_to_end(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) 
     cv = json.loads((work / "planning_reference.json").read_text())["constant-velocity"]["planning"]["all"]
     assert cv["num_samples"] == m["planning"]["all"]["num_samples"]  # the samples the models are scored on
     assert "Constant velocity (odometry, no model)" in page
+    boot = json.loads((work / "bootstrap.json").read_text())
+    assert list(boot["models"]) == [
+        "beyondsight",
+        "baseline-standard",
+        "baseline-permanence",
+        "ablation-prior",
+    ]
+    assert boot["models"]["beyondsight"]["mAP_unobs"]["value"] == json.loads(
+        (work / "beyondsight" / "metrics.json").read_text())["detection"]["unobs"]["mAP"]  # fmt: skip
+    assert set(boot["differences"]) == {f"beyondsight - {n}" for n in list(boot["models"])[1:]}
+    assert (
+        "Spread over val scenes (95 % intervals, 4 draws)" in page and "BeyondSight minus SparseDrive" in page
+    )
     # a re-run resumes: nothing is simulated or trained again
+    boot_written = (work / "bootstrap.json").stat().st_mtime_ns
     logs.clear()
     demo(work, cfg, log=logs.append)
     assert not any(line.startswith(("[demo] simulate", "[demo] train")) for line in logs)
     assert "[demo] export-gt ..." in logs  # each stage is announced as it starts
+    assert (work / "bootstrap.json").stat().st_mtime_ns == boot_written  # reused, not drawn again
     # another configuration in the same work dir would score models on the wrong data: refused
     from dataclasses import replace
 

@@ -25,7 +25,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .core.constants import HIDDEN_SCORES
+from .core.constants import DEFAULT_IGNORE_RULE, HIDDEN_SCORES
 from .core.errors import BeyondSightError
 from .core.workers import worker_pool
 from .nuscenes.schema import PERMANENCE_SUFFIX
@@ -143,6 +143,35 @@ def _cached_scores(out_dir: Path, key: str) -> tuple[dict, dict] | None:
     return json.loads(paths[1].read_text()), json.loads(paths[2].read_text())
 
 
+def _bootstrap(work: Path, names: list[str], gt: dict, tol: dict, inputs_key: str, cfg: DemoConfig) -> dict:
+    """`eval.bootstrap` over the rows' results (BeyondSight first, so that its differences are
+    "beyondsight - X"), kept in ``WORK/bootstrap.json`` and reused while the results are unchanged."""
+    from .core.io import write_json_atomic
+    from .eval.bootstrap import scene_bootstrap
+    from .eval.evaluate import json_safe
+
+    names = sorted(names, key=lambda n: n != "beyondsight")
+    paths = [work / n / "results.json" for n in names]
+    digest = [_file_sha1(str(q.resolve()), q.stat().st_size, q.stat().st_mtime_ns) for q in paths]
+    key = hashlib.sha1(
+        json.dumps([inputs_key, names, digest, cfg.bootstrap_draws, cfg.seed]).encode()
+    ).hexdigest()
+    out_path = work / "bootstrap.json"
+    if out_path.exists():
+        old = json.loads(out_path.read_text())
+        if old.get("key") == key:
+            return old
+    boot = scene_bootstrap(gt, {n: json.loads(q.read_text()) for n, q in zip(names, paths, strict=True)}, tol,
+                           n=cfg.bootstrap_draws, seed=cfg.seed, progress=True,
+                           workers=max(1, min(cfg.parallel, os.cpu_count() or 1)))  # fmt: skip
+    out = {"key": key, "level": 0.95, "n": cfg.bootstrap_draws, "seed": cfg.seed, "ignore_rule": DEFAULT_IGNORE_RULE,
+           "models": boot.summary(), "differences": {f"{names[0]} - {b}": boot.difference(names[0], b)
+                                                     for b in names[1:]}}  # fmt: skip
+    out = json_safe(out)
+    write_json_atomic(out_path, out, indent=1)
+    return out
+
+
 def _run_pool(fn, jobs: list, workers: int) -> list:
     """``fn`` over ``jobs`` in ``workers`` spawned processes (a clean torch runtime each), in order;
     inline when one worker or one job."""
@@ -186,6 +215,9 @@ class DemoConfig:
     #: `predict --hidden-score` of the rows with the observability head ("class": a box called hidden
     #: is scored by its class confidence alone); a decode rule, so committed checkpoints still fit
     hidden_score: str = "as-trained"
+    #: scene draws of the bootstrap in the report (`eval.bootstrap`: the spread of every figure over
+    #: val splits of this size, and BeyondSight against each baseline, paired)
+    bootstrap_draws: int = 200
     #: the folder under ``checkpoints/`` that holds this configuration's committed rows ("": the
     #: default demo's, ``checkpoints/<row>``); each preset has its own, so that its rows can be
     #: committed one by one while the default demo keeps its own
@@ -193,7 +225,8 @@ class DemoConfig:
 
     @classmethod
     def quick(cls) -> DemoConfig:
-        return cls(scenes=8, n_keyframes=20, stage1_epochs=1.0, stage2_epochs=0.5, max_steps=60, ablations=())
+        return cls(scenes=8, n_keyframes=20, stage1_epochs=1.0, stage2_epochs=0.5, max_steps=60, ablations=(),
+                   bootstrap_draws=20)  # fmt: skip
 
     @classmethod
     def large(cls) -> DemoConfig:
@@ -437,6 +470,7 @@ def demo(
             timings[step] = seconds
             log(f"[demo] {step}: {seconds:.1f} s")
 
+    boot = timed("bootstrap", lambda: _bootstrap(work, [n for n, _, _ in runs], gt, tol, inputs_key, cfg))
     # the planner every model must beat: go on at the odometry (eval.planning.constant_velocity_plans)
     references = json_safe({"constant-velocity": {"planning": evaluate_constant_velocity(gt)}})
     write_json_atomic(work / "planning_reference.json", references, indent=1)
@@ -471,7 +505,7 @@ def demo(
                  f"2 Hz, {lidar} (radar: point counts only), no cameras, {', '.join(extras)}; val: {n_val} scenes, "
                  f"{len(gt['samples'])} samples; LiDAR sim-small models trained on 2 CPU cores")  # fmt: skip
     report = write_report(
-        work, perm_stats, quality, tol, metrics, sources, timings, gt, bounds, references, data_note
+        work, perm_stats, quality, tol, metrics, sources, timings, gt, bounds, references, data_note, boot
     )
     log(f"[demo] report: {report} ({timings['total'] / 60:.1f} min)")
     return report

@@ -26,6 +26,7 @@ from .report_tables import (
     occlusion_table,
     perception_table,
     planning_table,
+    spread_table,
     summary_section,
 )
 
@@ -67,9 +68,11 @@ def _figures(figs: Path, qual: tuple[Path, bool] | None) -> str:
 
 def write_report(work: Path, stats: dict, quality: dict, tol: dict, metrics: dict[str, dict], sources: dict[str, str],
                  timings: dict[str, float], gt: dict, bounds: dict[str, dict] | None = None,
-                 references: dict[str, dict] | None = None, data_note: str = "") -> Path:  # fmt: skip
+                 references: dict[str, dict] | None = None, data_note: str = "",
+                 spread: dict | None = None) -> Path:  # fmt: skip
     """Write ``WORK/report.html`` (atomically); figures are PNGs beside it. ``references``: planners
-    that are no model (planning metrics only), as extra rows of the planning table."""
+    that are no model (planning metrics only), as extra rows of the planning table; ``spread``: the
+    scene bootstrap (`report_tables.spread_table`)."""
     figs = work / "figures"
     qual = qualitative(work, gt, figs / "qualitative.png")
     src = "".join(f"<li>{html.escape(NAMES.get(n, n))}: {html.escape(s)}</li>" for n, s in sources.items())
@@ -79,6 +82,7 @@ def write_report(work: Path, stats: dict, quality: dict, tol: dict, metrics: dic
         + summary_section(metrics, references, data_note or "the embedded simulator")
         + f"<p>Models: <ul>{src}</ul></p><p class='note'>Timings: {html.escape(tim)}</p>"
         + planning_table(metrics, references) + perception_table(metrics) + observability_tables(metrics)
+        + (spread_table(spread) if spread else "")
         + ablation_table(metrics) + (bound_table(bounds) if bounds else "") + occlusion_table(metrics)
         + label_quality_table(quality) + coefficients_table(tol) + annotation_stats_table(stats)
         + _figures(figs, qual)

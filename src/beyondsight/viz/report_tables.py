@@ -195,6 +195,41 @@ def bound_table(bounds: dict[str, dict]) -> str:
     )  # fmt: skip
 
 
+#: the figures of the spread table, as `eval.bootstrap.METRICS` names them, with their digits
+SPREAD_FIGURES: Final[tuple[tuple[str, str, int], ...]] = (
+    ("mAP", "mAP", 3), ("mAP_obs", "mAP_obs", 3), ("mAP_unobs", "mAP_unobs", 4), ("L2_avg", "L2 avg (m)", 2),
+)  # fmt: skip
+
+
+def spread_table(boot: dict) -> str:
+    """The scene bootstrap (`eval.bootstrap`, ``WORK/bootstrap.json``): each model's figures with
+    their percentile intervals, then BeyondSight against each baseline, paired over the same draws."""
+    pct_level = f"{100 * boot['level']:g} %"
+    rows = [[NAMES.get(name, name), *(f"{fmt(m[k]['value'], d)} [{fmt(m[k]['lo'], d)}, {fmt(m[k]['hi'], d)}]"
+                                      for k, _, d in SPREAD_FIGURES)] for name, m in boot["models"].items()]  # fmt: skip
+    for pair, diff in boot["differences"].items():
+        a, _, b = pair.partition(" - ")
+        if a != "beyondsight":  # the demo puts BeyondSight first: its pairs are "beyondsight - X"
+            continue
+        cells = []
+        for k, _, d in SPREAD_FIGURES:
+            v, lo, hi, share = (diff[k][f] for f in ("value", "lo", "hi", "share_higher"))
+            known = None not in (v, lo, hi, share)
+            cells.append(
+                f"{v:+.{d}f} [{lo:+.{d}f}, {hi:+.{d}f}], higher in {100 * share:.0f} %" if known else "–"
+            )
+        rows.append([f"{NAMES['beyondsight']} minus {NAMES.get(b, b)}", *cells])
+    return table(
+        f"Spread over val scenes ({pct_level} intervals, {boot['n']} draws)",
+        ["Method", *(label for _, label, _ in SPREAD_FIGURES)],
+        rows,
+        "The val scenes drawn with replacement, every model on the same draws (beyondsight.eval.bootstrap): how "
+        "far a figure could move on another val split of this size; a difference whose interval holds 0 is not "
+        "a result of this split. It does not measure the spread between training runs (another seed). "
+        f"Ignore rule: {boot['ignore_rule']}.",
+    )
+
+
 def occlusion_table(metrics: dict[str, dict]) -> str:
     """Object permanence: detection of hidden boxes by time since the last observation."""
     rows = []
