@@ -9,6 +9,11 @@ A draw is scored on the arrays loaded once (`resample_scenes` builds the same sp
 copy of a scene renamed, and `evaluate` on it gives the same detection figures; the tests hold the
 two together); the plan's figures are means over samples, each sample's error its own.
 
+A class with no GT box in a draw scores AP 0 there, as the devkit scores it (`ap.py`): on a small
+split with rare classes, draws that miss a class score lower than the full split, so the interval
+sits below the full split's value. That is what another split of this size would show; the paired
+differences below cancel most of it.
+
 Every model is scored on the same draws, so the spread of a *difference* between two models is
 paired: ``difference(a, b)`` says in what share of the draws ``a`` beats ``b``. No library does a
 paired bootstrap over nuScenes scenes, hence this module; the metrics are `detection` and

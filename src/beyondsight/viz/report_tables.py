@@ -225,7 +225,10 @@ def spread_table(boot: dict) -> str:
         rows,
         "The val scenes drawn with replacement, every model on the same draws (beyondsight.eval.bootstrap): how "
         "far a figure could move on another val split of this size; a difference whose interval holds 0 is not "
-        "a result of this split. It does not measure the spread between training runs (another seed). "
+        "a result of this split. A class with no box in a draw scores AP 0 there, as the devkit scores it, so "
+        "on a small split with rare classes the draws score lower than the full split and the interval sits below "
+        "its value; the paired differences are less affected. It does not measure the spread between training "
+        "runs (another seed). "
         f"Ignore rule: {boot['ignore_rule']}.",
     )
 
