@@ -25,7 +25,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .core.constants import DEFAULT_IGNORE_RULE, HIDDEN_SCORES
+from .core.constants import HIDDEN_SCORES
 from .core.errors import BeyondSightError
 from .core.workers import worker_pool
 from .nuscenes.schema import PERMANENCE_SUFFIX
@@ -148,7 +148,6 @@ def _bootstrap(work: Path, names: list[str], gt: dict, tol: dict, inputs_key: st
     "beyondsight - X"), kept in ``WORK/bootstrap.json`` and reused while the results are unchanged."""
     from .core.io import write_json_atomic
     from .eval.bootstrap import scene_bootstrap
-    from .eval.evaluate import json_safe
 
     names = sorted(names, key=lambda n: n != "beyondsight")
     paths = [work / n / "results.json" for n in names]
@@ -164,10 +163,7 @@ def _bootstrap(work: Path, names: list[str], gt: dict, tol: dict, inputs_key: st
     boot = scene_bootstrap(gt, {n: json.loads(q.read_text()) for n, q in zip(names, paths, strict=True)}, tol,
                            n=cfg.bootstrap_draws, seed=cfg.seed, progress=True,
                            workers=max(1, min(cfg.parallel, os.cpu_count() or 1)))  # fmt: skip
-    out = {"key": key, "level": 0.95, "n": cfg.bootstrap_draws, "seed": cfg.seed, "ignore_rule": DEFAULT_IGNORE_RULE,
-           "models": boot.summary(), "differences": {f"{names[0]} - {b}": boot.difference(names[0], b)
-                                                     for b in names[1:]}}  # fmt: skip
-    out = json_safe(out)
+    out = {"key": key} | boot.to_json(pairs=[(names[0], b) for b in names[1:]])
     write_json_atomic(out_path, out, indent=1)
     return out
 

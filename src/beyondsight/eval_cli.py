@@ -52,7 +52,6 @@ def _run_evaluate(args: argparse.Namespace) -> None:
 def _run_bootstrap(args: argparse.Namespace) -> None:
     from .core.errors import BeyondSightError
     from .eval.bootstrap import scene_bootstrap
-    from .eval.evaluate import json_safe
 
     check_output_path(args.out)
     if not 0 < args.level < 1:
@@ -65,20 +64,21 @@ def _run_bootstrap(args: argparse.Namespace) -> None:
         named[name] = path
     boot = scene_bootstrap(args.gt, named, args.tolerance, n=args.n, seed=args.seed,
                            ignore_rule=args.ignore_rule, progress=True, workers=args.workers)  # fmt: skip
-    summary = boot.summary(args.level)
-    names = list(named)
-    out = {"level": args.level, "n": args.n, "seed": args.seed, "ignore_rule": args.ignore_rule,
-           "models": summary, "differences": {f"{a} - {b}": boot.difference(a, b, args.level)
-                                              for i, a in enumerate(names) for b in names[i + 1:]}}  # fmt: skip
+    out = boot.to_json(args.level)
     pct = f"{100 * args.level:g} %"
-    for name, metrics in summary.items():
-        print(f"{name}: " + ", ".join(f"{m} {v['value']:.4f} [{v['lo']:.4f}, {v['hi']:.4f}]"
+
+    def num(v: float | None, spec: str) -> str:  # a figure the model has not (L2 without plans) is null
+        return "-" if v is None else format(v, spec)
+
+    for name, metrics in out["models"].items():
+        print(f"{name}: " + ", ".join(f"{m} {num(v['value'], '.4f')} [{num(v['lo'], '.4f')}, {num(v['hi'], '.4f')}]"
                                        for m, v in metrics.items()))  # fmt: skip
     for pair, metrics in out["differences"].items():
-        print(f"{pair}: " + ", ".join(f"{m} {v['value']:+.4f} [{v['lo']:+.4f}, {v['hi']:+.4f}] "
-                                      f"higher in {100 * v['share_higher']:.0f} %" for m, v in metrics.items()))  # fmt: skip
+        print(f"{pair}: " + ", ".join(f"{m} {num(v['value'], '+.4f')} [{num(v['lo'], '+.4f')}, {num(v['hi'], '+.4f')}] "
+                                      f"higher in {num(None if v['share_higher'] is None else 100 * v['share_higher'], '.0f')} %"
+                                      for m, v in metrics.items()))  # fmt: skip
     print(f"({pct} percentile intervals over {args.n} scene draws)")
-    print(f"wrote {write_json_atomic(args.out, json_safe(out))}")
+    print(f"wrote {write_json_atomic(args.out, out)}")
 
 
 def add_eval_commands(subparsers: argparse._SubParsersAction) -> None:

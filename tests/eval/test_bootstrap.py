@@ -11,7 +11,7 @@ import pytest
 
 from beyondsight.cli import main
 from beyondsight.eval import evaluate
-from beyondsight.eval.bootstrap import METRICS, _draw_score, _load, resample_scenes, scene_bootstrap
+from beyondsight.eval.bootstrap import METRICS, _load, resample_scenes, scene_bootstrap
 from beyondsight.eval.tolerance_apply import normalize_tolerance
 
 
@@ -61,21 +61,26 @@ def _figures(m: dict[str, Any]) -> dict[str, float]:
 
 def test_a_draw_scores_as_evaluate_scores_the_resampled_split() -> None:
     gt, res = _case(0.8)
-    g, models = _load(gt, {"m": res})
-    coefficients = normalize_tolerance(None)
+    inputs = _load(gt, {"m": res}, normalize_tolerance(None), "any")
     scenes = [f"scene-{s}" for s in range(6)]
-    full = dict(zip(METRICS, _draw_score(g, models["m"], np.arange(48), coefficients, "any"), strict=True))
+    full = dict(zip(METRICS, inputs.score(np.arange(48))[0], strict=True))
     assert full == pytest.approx(_figures(evaluate(gt, res)), abs=1e-12)
     assert 0 < full["mAP_unobs"] < full["mAP_obs"] < 1 and full["L2_avg"] > 0
     for drawn in (["scene-3", "scene-1", "scene-3", "scene-5", "scene-5", "scene-5"], ["scene-2"]):
         order = np.concatenate([np.arange(8) + 8 * scenes.index(sc) for sc in drawn])
-        got = dict(zip(METRICS, _draw_score(g, models["m"], order, coefficients, "any"), strict=True))
+        got = dict(zip(METRICS, inputs.score(order)[0], strict=True))
         g_d, r_d = resample_scenes(gt, res, drawn)
         want = _figures(evaluate(g_d, r_d))
         for key in ("mAP", "mAP_obs", "mAP_unobs"):  # the same arrays in the same order: bit for bit
             assert got[key] == want[key]
         assert got["L2_avg"] == pytest.approx(want["L2_avg"], rel=1e-12)
         assert got["collision_all_avg"] == pytest.approx(want["collision_all_avg"], abs=1e-12)
+    # the draw's ground truth is built once for all models: a second model changes nothing of the first's
+    _, other = _case(1.5, seed=4)
+    both = _load(gt, {"m": res, "other": other}, normalize_tolerance(None), "any")
+    np.testing.assert_array_equal(both.score(order)[0], inputs.score(order)[0])
+    alone = _load(gt, {"other": other}, normalize_tolerance(None), "any")
+    np.testing.assert_array_equal(both.score(order)[1], alone.score(order)[0])
 
 
 def test_a_scene_drawn_twice_is_two_scenes() -> None:
@@ -120,6 +125,9 @@ def test_cli_bootstrap(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> No
     written = json.loads(out.read_text())
     assert set(written["models"]) == {"good", "bad"} and "good - bad" in written["differences"]
     assert "good - bad: mAP +" in capsys.readouterr().out
+    (tmp_path / "no_plans.json").write_text(json.dumps({k: v for k, v in bad.items() if k != "plans"}))
+    assert main([*args[:4], f"np={tmp_path / 'no_plans.json'}", "--n", "3", "--out", str(out)]) in (None, 0)
+    assert "L2_avg - [-, -]" in capsys.readouterr().out  # a figure the model has not, printed as such
     assert main([*args[:4], "good.json", "--out", str(out)]) == 2
     assert "give NAME=results.json" in capsys.readouterr().err
     assert main([*args[:-2], "--level", "95", "--out", str(out)]) == 2

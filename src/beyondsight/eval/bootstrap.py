@@ -53,6 +53,20 @@ class Bootstrap:
     metrics: tuple[str, ...]
     value: dict[str, np.ndarray]
     draws: dict[str, np.ndarray]
+    seed: int = 0
+    ignore_rule: str = DEFAULT_IGNORE_RULE
+
+    def to_json(self, level: float = 0.95, pairs: Sequence[tuple[str, str]] | None = None) -> dict[str, Any]:
+        """``bootstrap.json``: the draws' settings, `summary` and the `difference` of each of
+        ``pairs`` (default: every pair, in the models' order) as ``"a - b"``; NaN as null."""
+        from beyondsight.eval.evaluate import json_safe
+
+        names = list(self.draws)
+        pairs = [(a, b) for i, a in enumerate(names) for b in names[i + 1 :]] if pairs is None else pairs
+        n = len(next(iter(self.draws.values()))) if self.draws else 0
+        return json_safe({"level": level, "n": n, "seed": self.seed, "ignore_rule": self.ignore_rule,
+                          "models": self.summary(level),
+                          "differences": {f"{a} - {b}": self.difference(a, b, level) for a, b in pairs}})  # fmt: skip
 
     def summary(self, level: float = 0.95) -> dict[str, dict[str, dict[str, float]]]:
         """``{model: {metric: {"value", "std", "lo", "hi"}}}``: the percentile interval at ``level``
@@ -120,21 +134,26 @@ def resample_scenes(
     return {"samples": samples, "meta": gt.get("meta", {})}, out_res
 
 
-def _regroup(sample: NDArrayInt, n_samples: int, order: NDArrayInt) -> tuple[NDArrayInt, NDArrayInt]:
-    """Rows of the records of the samples ``order`` (old indices, repeats allowed), sample by sample
-    and in their own order within a sample, and each row's new sample index."""
-    by_sample = np.argsort(sample, kind="stable")
-    counts = np.bincount(sample, minlength=n_samples)
-    starts = np.cumsum(counts) - counts
-    lengths = counts[order]
-    new_sample = np.repeat(np.arange(len(order)), lengths)
-    offset = np.arange(int(lengths.sum())) - np.repeat(np.cumsum(lengths) - lengths, lengths)
-    return by_sample[np.repeat(starts[order], lengths) + offset], new_sample
+class _SampleIndex:
+    """Where each sample's records lie in a struct-of-arrays (`GTBoxes`, `PredBoxes`, `BikeRacks`),
+    found once: the arrays do not change between draws."""
+
+    def __init__(self, sample: NDArrayInt, n_samples: int) -> None:
+        self.by_sample = np.argsort(sample, kind="stable")
+        self.counts = np.bincount(sample, minlength=n_samples)
+        self.starts = np.cumsum(self.counts) - self.counts
+
+    def rows(self, order: NDArrayInt) -> tuple[NDArrayInt, NDArrayInt]:
+        """Rows of the records of the samples ``order`` (old indices, repeats allowed), sample by
+        sample and in their own order within a sample, and each row's new sample index."""
+        lengths = self.counts[order]
+        new_sample = np.repeat(np.arange(len(order)), lengths)
+        offset = np.arange(int(lengths.sum())) - np.repeat(np.cumsum(lengths) - lengths, lengths)
+        return self.by_sample[np.repeat(self.starts[order], lengths) + offset], new_sample
 
 
-def _take(arrays: Any, order: NDArrayInt, n_samples: int) -> Any:
-    """A struct-of-arrays (`GTBoxes`, `PredBoxes`, `BikeRacks`) of the samples ``order``."""
-    rows, new_sample = _regroup(arrays.sample, n_samples, order)
+def _take(arrays: Any, rows: NDArrayInt, new_sample: NDArrayInt) -> Any:
+    """The struct-of-arrays ``arrays`` at ``rows``, renumbered to the samples ``new_sample``."""
     parts = {f.name: getattr(arrays, f.name)[rows] for f in fields(arrays) if f.name != "sample"}
     return replace(arrays, sample=new_sample, **parts)
 
@@ -144,63 +163,76 @@ class _Model:
     """One model's predictions, loaded once, and its plan's errors per sample (None without plans)."""
 
     preds: PredBoxes
+    index: _SampleIndex
     plan_l2: NDArrayFloat | None  # (S, 6), NaN where the sample is not scored
     plan_collision: NDArrayFloat | None  # (S, 6) collisions with any GT box the logged path has not
 
 
+@dataclass(frozen=True)
+class _Inputs:
+    """The ground truth (with each box's tolerance) and every model, read and checked once."""
+
+    gt: GroundTruth
+    box_tolerance: NDArrayFloat
+    boxes: _SampleIndex
+    racks: _SampleIndex
+    models: dict[str, _Model]
+    ignore_rule: str
+
+    def score(self, order: NDArrayInt) -> list[np.ndarray]:
+        """`METRICS` of every model on the split made of the samples ``order`` (old indices,
+        repeated for a scene drawn more than once): the split's ground truth is built once, then
+        detection runs on each model's resampled arrays, exactly as `evaluate` scores that split;
+        planning is the mean of the samples' own errors (a plan's error depends on its sample alone)."""
+        g = self.gt
+        box_rows, box_sample = self.boxes.rows(order)
+        drawn = GroundTruth(tuple(f"{g.sample_tokens[s]}{COPY_MARK}{i}" for i, s in enumerate(order)),
+                            g.ego_translation[order], _take(g.boxes, box_rows, box_sample),
+                            _take(g.bike_racks, *self.racks.rows(order)))  # fmt: skip
+        specs = subset_specs(
+            drawn, self.box_tolerance[box_rows], ("nuscenes", "obs", "unobs"), self.ignore_rule
+        )
+        out = []
+        for m in self.models.values():
+            det = evaluate_subsets(drawn, _take(m.preds, *m.index.rows(order)), specs, self.ignore_rule)
+            row = [det["nuscenes"]["mAP"], det["obs"]["mAP"], det["unobs"]["mAP"], np.nan, np.nan]
+            if m.plan_l2 is not None and m.plan_collision is not None:
+                scored = order[np.isfinite(m.plan_l2[order, 0])]
+                if len(scored):
+                    row[3] = by_horizon(m.plan_l2[scored].mean(axis=0))["avg"]
+                    row[4] = by_horizon(m.plan_collision[scored].mean(axis=0))["avg"]
+            out.append(np.asarray([np.nan if v is None else float(v) for v in row]))
+        return out
+
+
 def _load(
-    gt: Mapping[str, Any], results: Mapping[str, Mapping[str, Any]]
-) -> tuple[GroundTruth, dict[str, _Model]]:
+    gt: Mapping[str, Any], results: Mapping[str, Mapping[str, Any]], coefficients: Any, ignore_rule: str
+) -> _Inputs:
     """The ground truth and every model's inputs, read and checked once (as `evaluate` reads them)."""
     plans = any("plans" in r for r in results.values())
     g = load_gt(gt, need=("timeline", "ego_futures") if plans else ())
+    n = len(g.sample_tokens)
     models = {}
     for name, r in results.items():
         preds = load_results(r, g, name)
         l2 = coll = None
         if "plans" in r:
             idx = np.flatnonzero(complete_samples(g))
-            l2, coll = (
-                np.full((len(g.sample_tokens), PLAN_STEPS), np.nan),
-                np.full((len(g.sample_tokens), PLAN_STEPS), np.nan),
-            )
-            l2[idx], _, c_all = plan_errors(g, load_plans(r["plans"], g.sample_tokens), idx)
-            coll[idx] = c_all
-        models[name] = _Model(preds, l2, coll)
-    return g, models
+            l2, coll = np.full((n, PLAN_STEPS), np.nan), np.full((n, PLAN_STEPS), np.nan)
+            l2[idx], _, coll[idx] = plan_errors(g, load_plans(r["plans"], g.sample_tokens), idx)
+        models[name] = _Model(preds, _SampleIndex(preds.sample, n), l2, coll)
+    return _Inputs(g, gt_tolerance(g.boxes, coefficients), _SampleIndex(g.boxes.sample, n),
+                   _SampleIndex(g.bike_racks.sample, n), models, ignore_rule)  # fmt: skip
 
 
-def _draw_score(
-    g: GroundTruth, model: _Model, order: NDArrayInt, coefficients: Any, ignore_rule: str
-) -> np.ndarray:
-    """`METRICS` of one model on the split made of the samples ``order`` (old indices, repeated for
-    a scene drawn more than once): detection on the resampled arrays, exactly as `evaluate` scores
-    that split; planning as the mean of the samples' own errors (a plan's error depends on its
-    sample alone)."""
-    n = len(g.sample_tokens)
-    drawn = GroundTruth(tuple(f"{g.sample_tokens[s]}{COPY_MARK}{i}" for i, s in enumerate(order)),
-                        g.ego_translation[order], _take(g.boxes, order, n), _take(g.bike_racks, order, n))  # fmt: skip
-    specs = subset_specs(
-        drawn, gt_tolerance(drawn.boxes, coefficients), ("nuscenes", "obs", "unobs"), ignore_rule
-    )
-    det = evaluate_subsets(drawn, _take(model.preds, order, n), specs, ignore_rule)
-    out = [det["nuscenes"]["mAP"], det["obs"]["mAP"], det["unobs"]["mAP"], np.nan, np.nan]
-    if model.plan_l2 is not None:
-        scored = order[np.isfinite(model.plan_l2[order, 0])]
-        if len(scored):
-            out[3] = by_horizon(model.plan_l2[scored].mean(axis=0))["avg"]
-            out[4] = by_horizon(model.plan_collision[scored].mean(axis=0))["avg"]
-    return np.asarray([np.nan if v is None else float(v) for v in out])
-
-
-#: what the forked workers of `scene_bootstrap` read: (gt, models, coefficients, rule)
-_SHARED: tuple[Any, ...] = ()
+#: what the forked workers of `scene_bootstrap` read
+_SHARED: _Inputs | None = None
 
 
 def _score_draw(order: NDArrayInt) -> list[np.ndarray]:
     """Every model on one draw (in a forked worker: the inputs come from `_SHARED`)."""
-    g, models, coefficients, ignore_rule = _SHARED
-    return [_draw_score(g, m, order, coefficients, ignore_rule) for m in models.values()]
+    assert _SHARED is not None
+    return _SHARED.score(order)
 
 
 def scene_bootstrap(
@@ -229,19 +261,17 @@ def scene_bootstrap(
         name: read_json_object(r, os.fspath(r) if not isinstance(r, Mapping) else name)
         for name, r in results.items()
     }
-    coefficients = normalize_tolerance(tolerance)
-    g, models = _load(g_raw, res)
-    scene_of = [g_raw["samples"][t].get("scene") for t in g.sample_tokens]
-    if None in scene_of:
+    inputs = _load(g_raw, res, normalize_tolerance(tolerance), ignore_rule)
+    scene_of = np.asarray([g_raw["samples"][t].get("scene") for t in inputs.gt.sample_tokens], dtype=object)
+    if any(sc is None for sc in scene_of):
         raise EvalInputError("gt: field 'scene': every sample needs its scene for a scene bootstrap")
     scenes = list(dict.fromkeys(scene_of))
-    samples_of = [np.flatnonzero(np.asarray(scene_of, dtype=object) == sc) for sc in scenes]
+    samples_of = [np.flatnonzero(scene_of == sc) for sc in scenes]
     rng = np.random.default_rng(seed)
     picks = rng.integers(0, len(scenes), size=(n, len(scenes)))
     orders = [np.concatenate([samples_of[j] for j in row]) for row in picks]
-    full = np.arange(len(g.sample_tokens))
-    value = {name: _draw_score(g, m, full, coefficients, ignore_rule) for name, m in models.items()}
-    _SHARED = (g, models, coefficients, ignore_rule)
+    value = dict(zip(inputs.models, inputs.score(np.arange(len(inputs.gt.sample_tokens))), strict=True))
+    _SHARED = inputs
     rows: list[list[np.ndarray]] = []
     try:
         with tqdm(total=n, desc="bootstrap", unit="draw", disable=not progress) as bar:
@@ -252,9 +282,9 @@ def scene_bootstrap(
                         bar.update()
             else:
                 for order in orders:
-                    rows.append(_score_draw(order))
+                    rows.append(inputs.score(order))
                     bar.update()
     finally:
-        _SHARED = ()
-    draws = {name: np.stack([row[k] for row in rows]) for k, name in enumerate(models)}
-    return Bootstrap(METRICS, value, draws)
+        _SHARED = None
+    draws = {name: np.stack([row[k] for row in rows]) for k, name in enumerate(inputs.models)}
+    return Bootstrap(METRICS, value, draws, seed, ignore_rule)
