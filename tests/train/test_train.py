@@ -173,6 +173,46 @@ def test_the_devkit_reads_the_tracking_submission(data: Path, tmp_path: Path) ->
     assert all(b.tracking_id and b.tracking_score >= 0 for b in boxes.all)
 
 
+def test_the_stage1_snapshot_restarts_stage2_with_another_schedule(
+    data: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import beyondsight.train.loop as loop
+
+    end_of_stage1: list[dict] = []
+
+    def recording_save(path: Path, payload: dict) -> None:
+        if path.name == "checkpoint.pt" and (payload["stage"], payload["step"]) == (2, 0):
+            end_of_stage1.append({k: v.clone() for k, v in payload["model"].items()})
+        real_save(path, payload)
+
+    real_save = loop.save_atomic
+    monkeypatch.setattr(loop, "save_atomic", recording_save)
+    cfg = TrainConfig(batch_size=2, max_steps=3, checkpoint_every=2, model_overrides=TINY, seed=2)
+    work = tmp_path / "s"
+    train(data, "v1.0-sim-permanence", work, cfg)
+    snap = torch.load(work / "stage1.pt", weights_only=True)
+    assert (snap["stage"], snap["step"]) == (2, 0)
+    assert "optimizer" not in snap and "history" not in snap
+    assert (snap["world_size"], snap["config"]["seed"]) == (1, 2) and snap["steps_per_epoch"] > 0
+    # the snapshot holds stage 1's last weights in fp16
+    (full,) = end_of_stage1
+    assert snap["model"].keys() == full.keys()
+    for k, v in full.items():
+        assert snap["model"][k].dtype == (torch.float16 if v.is_floating_point() else v.dtype), k
+        assert torch.equal(snap["model"][k], v.half() if v.is_floating_point() else v), k
+    monkeypatch.undo()
+    # another stage-2 length from the snapshot: stage 1 is not rerun
+    again = tmp_path / "again"
+    again.mkdir()
+    (again / "checkpoint.pt").write_bytes((work / "stage1.pt").read_bytes())
+    logs: list[str] = []
+    train(data, "v1.0-sim-permanence", again, TrainConfig(**{**cfg.__dict__, "max_steps": 5}), resume=True,
+          log=logs.append)  # fmt: skip
+    assert "resuming stage 2 at step 0" in logs
+    hist = torch.load(again / "model.pt", weights_only=True)["history"]
+    assert [h["step"] for h in hist] == [1, 2, 3, 4, 5] and {h["stage"] for h in hist} == {2}
+
+
 def test_exported_checkpoint_is_half_precision_and_loads(data: Path, tmp_path: Path) -> None:
     from beyondsight.train.loop import export_checkpoint
 

@@ -67,6 +67,19 @@ def load_payload(path: str | os.PathLike[str], map_location: str | torch.device 
     return payload
 
 
+def half_precision(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """A state dict with its floating-point tensors in fp16 (half the bytes; `load_state_dict`
+    copies them back into the fp32 model)."""
+    return {k: (v.half() if v.is_floating_point() else v) for k, v in state.items()}
+
+
+def save_stage1_snapshot(path: Path, state: dict[str, torch.Tensor], meta: dict) -> None:
+    """The model as stage 1 leaves it: fp16 weights, ``stage`` 2 at ``step`` 0, no optimizer or loss
+    history, so that another stage-2 schedule can start from it (copy it to ``W/checkpoint.pt`` and
+    ``train --resume``) without repeating stage 1; ``meta`` holds the config and the run's shape."""
+    save_atomic(path, {"model": half_precision(state), "stage": 2, "step": 0} | meta)
+
+
 def weights_digest(state: dict[str, torch.Tensor]) -> str:
     """SHA-1 of a state dict (every parameter and buffer, in name order): equal digests, equal models."""
     import hashlib
@@ -115,7 +128,7 @@ def export_checkpoint(src: str | os.PathLike[str], dst: str | os.PathLike[str], 
     """
     payload = load_payload(src)
     slim = {
-        "model": {k: (v.half() if v.is_floating_point() else v) for k, v in payload["model"].items()},
+        "model": half_precision(payload["model"]),
         "config": payload["config"],
         "model_config": payload.get("model_config"),
         "seconds": payload.get("seconds"),

@@ -9,7 +9,9 @@ in time order (the temporal state of the model is carried from frame to frame, r
 scene), as SparseDrive's sequential sampler does.
 
 Checkpoints are written atomically (temp file + rename) every ``checkpoint_every`` steps and at
-the end of each stage; ``resume=True`` continues from the last one at the same step count.
+the end of each stage; ``resume=True`` continues from the last one at the same step count. The
+end of stage 1 is also kept as ``stage1.pt`` (fp16, no optimizer): copied to ``checkpoint.pt`` it
+lets another stage-2 schedule start without repeating stage 1.
 Multi-GPU / multi-node: run under ``torchrun``; scenes are split whole across ranks and the model
 is wrapped in DistributedDataParallel.
 """
@@ -41,6 +43,7 @@ from .checkpoints import (
     model_config_dict,
     model_overrides,
     save_atomic,
+    save_stage1_snapshot,
     weights_digest,
 )
 from .config import TrainConfig
@@ -384,6 +387,9 @@ def train(
             f"{steps_per_epoch} steps/epoch on {world} rank(s))")  # fmt: skip
         if rank == 0:
             save({"model": model.state_dict(), "stage": stage + 1, "step": 0})
+            if stage == 1:
+                save_stage1_snapshot(work / "stage1.pt", model.state_dict(),
+                                     {"config": asdict(cfg), "world_size": world, "steps_per_epoch": steps_per_epoch})  # fmt: skip
         state_payload = None
         start_step = 0
     if board is not None:
