@@ -307,9 +307,11 @@ def train(
         say(f"resuming stage {start_stage} at step {start_step}")
     board = _tensorboard(work) if rank == 0 else None
 
+    # what every checkpoint records of the run besides weights and position
+    run_record = {"config": asdict(cfg), "world_size": world, "steps_per_epoch": steps_per_epoch}
+
     def save(payload: dict) -> None:
-        save_atomic(ckpt_path, payload | {"config": asdict(cfg), "history": history, "world_size": world,
-                                    "steps_per_epoch": steps_per_epoch})  # fmt: skip
+        save_atomic(ckpt_path, payload | run_record | {"history": history})
         write_train_log(history, work / "train_log.csv")
 
     t_start = time.perf_counter()
@@ -386,10 +388,10 @@ def train(
         say(f"stage {stage}: {done} steps in {dt:.1f} s ({dt / max(done, 1):.3f} s/step, "
             f"{steps_per_epoch} steps/epoch on {world} rank(s))")  # fmt: skip
         if rank == 0:
-            save({"model": model.state_dict(), "stage": stage + 1, "step": 0})
+            state = model.state_dict()
+            save({"model": state, "stage": stage + 1, "step": 0})
             if stage == 1:
-                save_stage1_snapshot(work / "stage1.pt", model.state_dict(),
-                                     {"config": asdict(cfg), "world_size": world, "steps_per_epoch": steps_per_epoch})  # fmt: skip
+                save_stage1_snapshot(work / "stage1.pt", state, run_record)
         state_payload = None
         start_step = 0
     if board is not None:
