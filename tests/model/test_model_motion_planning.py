@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
+
+import pytest
 import torch
 
 from beyondsight.model.anchors import AnchorEncoder
@@ -10,6 +13,7 @@ from beyondsight.model.instance_bank import TemporalState
 from beyondsight.model.motion_planning import (
     MotionPlanningHead,
     compensate_queue,
+    constant_velocity_plan,
     default_motion_anchors,
     default_plan_anchors,
     push_queue,
@@ -100,6 +104,32 @@ def test_the_ego_anchor_moves_at_the_given_odometry_or_the_last_predicted_status
     torch.testing.assert_close(head(*args, ego_velocity=s.ego_status[:, :2])["plan_cls"], default)
     faster = head(*args, ego_velocity=torch.tensor([[12.0, 0.0], [12.0, 0.0]]))["plan_cls"]
     assert not torch.allclose(faster, default)
+
+
+def test_plans_from_the_odometry_are_offsets_from_its_constant_velocity_plan() -> None:
+    torch.manual_seed(0)
+    cfg = dataclasses.replace(CFG, plan_from_odometry=True)
+    head, enc = MotionPlanningHead(cfg, 32).eval(), AnchorEncoder(32)
+    plain = MotionPlanningHead(CFG, 32).eval()
+    plain.load_state_dict(head.state_dict())
+    b, n = 2, 16
+    s = TemporalState.empty(b, 8, 32, CFG.queue_length, torch.device("cpu"))
+    args = (torch.randn(b, n, 32), torch.randn(b, n, 11), torch.randn(b, n, 10), torch.arange(n).expand(b, n),
+            torch.randn(b, 32), s, enc)  # fmt: skip
+    v = torch.tensor([[8.0, 0.5], [0.0, 0.0]])
+    cv = torch.tensor([[8.0 * 0.5 * k, 0.5 * 0.5 * k] for k in range(1, 7)])  # 0.5 s keyframes
+    torch.testing.assert_close(constant_velocity_plan(v, 6)[0], cv)
+    out = head(*args, ego_velocity=v)["plan_reg"]
+    torch.testing.assert_close(out, plain(*args, ego_velocity=v)["plan_reg"]
+                               + constant_velocity_plan(v, 6)[:, None, None])  # fmt: skip
+    # with no learned displacement every mode is the constant-velocity plan
+    torch.nn.init.zeros_(head.plan_reg[-1].weight)
+    torch.nn.init.zeros_(head.plan_reg[-1].bias)
+    torch.testing.assert_close(head(*args, ego_velocity=v)["plan_reg"][0], cv.expand(3, 6, 6, 2))
+    with pytest.raises(ValueError, match="needs the ego odometry"):
+        head(*args)
+    with pytest.raises(ValueError, match="needs ego_odometry=True"):
+        dataclasses.replace(CFG, plan_from_odometry=True, ego_odometry=False)
 
 
 def test_rescoring_ranks_a_colliding_plan_below_a_free_one() -> None:

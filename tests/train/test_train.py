@@ -211,6 +211,17 @@ def test_the_stage1_snapshot_restarts_stage2_with_another_schedule(
     assert "resuming stage 2 at step 0" in logs
     hist = torch.load(again / "model.pt", weights_only=True)["history"]
     assert [h["step"] for h in hist] == [1, 2, 3, 4, 5] and {h["stage"] for h in hist} == {2}
+    # a stage 2 with another planner input goes on from the same snapshot; a stage-1 field does not
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "checkpoint.pt").write_bytes((work / "stage1.pt").read_bytes())
+    planner = TrainConfig(**{**cfg.__dict__, "model_overrides": TINY | {"plan_from_odometry": True}})
+    model, _ = load_model(train(data, "v1.0-sim-permanence", other, planner, resume=True))
+    assert model.cfg.plan_from_odometry
+    (other / "checkpoint.pt").write_bytes((work / "stage1.pt").read_bytes())
+    detector = TrainConfig(**{**cfg.__dict__, "model_overrides": TINY | {"tracking_threshold": 0.1}})
+    with pytest.raises(BeyondSightError, match=r"field 'config\.model_overrides'"):
+        train(data, "v1.0-sim-permanence", other, detector, resume=True)
 
 
 def test_exported_checkpoint_is_half_precision_and_loads(data: Path, tmp_path: Path) -> None:

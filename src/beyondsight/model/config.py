@@ -210,6 +210,11 @@ class ModelConfig:
     ego_fut_ts: int = 6
     ego_fut_mode: int = 6
     num_commands: int = 3
+    #: the plan heads predict displacements from the constant-velocity plan of the ego odometry
+    #: (``ego_odometry``), not from the ego's position: a planner that has learned nothing yet
+    #: already plans as the "ego status alone" reference (`eval.planning.constant_velocity_plans`),
+    #: and training only has to learn where the ego turns or brakes.
+    plan_from_odometry: bool = False
     queue_length: int = 4
     num_motion_blocks: int = 3
     num_det_keys: int = 50
@@ -235,6 +240,8 @@ class ModelConfig:
             raise ValueError(
                 "visibility_evidence needs posterior_fusion and a BEV input with bev.visibility=True"
             )
+        if self.plan_from_odometry and not self.ego_odometry:
+            raise ValueError("plan_from_odometry extrapolates the ego odometry: it needs ego_odometry=True")
         if self.prior_evidence and not self.temporal_prior:
             raise ValueError("prior_evidence is an input of the temporal prior: needs temporal_prior=True")
         if self.observability_head and not self.posterior_fusion:

@@ -12,7 +12,8 @@ Refine: mode queries come from k-means mode anchors (motion: class x 6 modes x 1
 frame, rotated by the agent's yaw; plan: 3 commands x 6 modes x 6 steps), embedded from the sine
 encoding of their end point and added to the agent / ego query. Outputs per mode: a score and
 per-step displacements, cumulated into positions (agents: relative to their centre, ego-frame
-axes; plan: ego-frame positions); an ego-status head regresses (vx, vy, ax, ay, yaw_rate, speed).
+axes; plan: ego-frame positions, or with ``plan_from_odometry`` offsets from the constant-velocity
+plan of the odometry); an ego-status head regresses (vx, vy, ax, ay, yaw_rate, speed).
 
 At inference plan modes are rescored collision-aware (`rescore_plans`): a mode whose ego box,
 at any step, contains an agent's top-1 forecast is ranked below all collision-free modes.
@@ -60,6 +61,12 @@ def unicycle(speed: Tensor, yaw_rate: Tensor, steps: int, dt: float = KEYFRAME_I
     x = torch.where(w.abs() > 1e-6, speed[..., None] * yaw.sin() / safe, speed[..., None] * t)
     y = torch.where(w.abs() > 1e-6, speed[..., None] * (1 - yaw.cos()) / safe, torch.zeros_like(t))
     return torch.stack([x, y], dim=-1)
+
+
+def constant_velocity_plan(velocity: Tensor, steps: int, dt: float = KEYFRAME_INTERVAL_S) -> Tensor:
+    """Ego-frame positions ``(B, steps, 2)`` at ``velocity (B, 2)`` m/s, one keyframe interval apart."""
+    t = torch.arange(1, steps + 1, dtype=velocity.dtype, device=velocity.device) * dt
+    return velocity[:, None, :] * t[None, :, None]
 
 
 def default_motion_anchors(num_modes: int, steps: int) -> Tensor:
@@ -247,6 +254,11 @@ class MotionPlanningHead(nn.Module):
         motion_reg = self.motion_reg(motion_query).view(b, n, cfg.fut_mode, cfg.fut_ts, 2).cumsum(dim=-2)
         plan_cls = self.plan_cls(plan_query).view(b, cfg.num_commands, cfg.ego_fut_mode)
         plan_reg = self.plan_reg(plan_query).view(b, cfg.num_commands, cfg.ego_fut_mode, cfg.ego_fut_ts, 2)
+        plan = plan_reg.cumsum(dim=-2)
+        if cfg.plan_from_odometry:
+            if ego_velocity is None:
+                raise ValueError("plan_from_odometry needs the ego odometry (ego_velocity)")
+            plan = plan + constant_velocity_plan(ego_velocity, cfg.ego_fut_ts)[:, None, None]
         best = motion_cls.argmax(dim=-1)
         top_query = motion_query.gather(2, best[..., None, None].expand(-1, -1, 1, d)).squeeze(2)
         top_rel = motion_reg.gather(2, best[..., None, None, None].expand(-1, -1, 1, cfg.fut_ts, 2)).squeeze(
@@ -256,7 +268,7 @@ class MotionPlanningHead(nn.Module):
             "motion_cls": motion_cls,
             "motion_reg": motion_reg,
             "plan_cls": plan_cls,
-            "plan_reg": plan_reg.cumsum(dim=-2),
+            "plan_reg": plan,
             "ego_status": self.status(ego),
             "ego_feature": x[:, n],
             "top_query": top_query,

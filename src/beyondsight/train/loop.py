@@ -175,15 +175,31 @@ def _check_schedule(cfg: TrainConfig) -> None:
             raise BeyondSightError(f"train config: {name} must be at least 1, got {value}")
 
 
+#: model fields that only stage 2 reads (the planner's inputs): a checkpoint at the start of stage 2,
+#: such as a stage-1 snapshot, can go on with other values of these, since stage 1 never used them
+STAGE2_ONLY_OVERRIDES = frozenset({"ego_odometry", "plan_from_odometry"})
+
+
 def _check_resume(payload: dict, cfg: TrainConfig, path: Path) -> None:
     """A checkpoint of another model cannot continue this run; say so before loading weights."""
     old = payload["config"]
     for key in ("preset", "ablation", "model_overrides"):
+        if key == "model_overrides" and _another_stage2(payload, old.get(key), cfg.model_overrides):
+            continue
         if old.get(key) != getattr(cfg, key):
             raise BeyondSightError(
                 f"{path}: field 'config.{key}': {old.get(key)!r} does not match this run's "
                 f"{getattr(cfg, key)!r}; use another --work-dir or the same settings to resume"
             )
+
+
+def _another_stage2(payload: dict, before: object, now: dict) -> bool:
+    """Whether a checkpoint at step 0 of stage 2 differs from this run's overrides only in
+    `STAGE2_ONLY_OVERRIDES`: the same stage-1 weights, another stage 2."""
+    if (payload.get("stage"), payload.get("step")) != (2, 0) or not isinstance(before, dict):
+        return False
+    differ = {k for k in before.keys() | now.keys() if before.get(k) != now.get(k)}
+    return differ <= STAGE2_ONLY_OVERRIDES
 
 
 LOG_FIELDS = ("stage", "step", "lr", "loss", "grad_norm")
