@@ -339,6 +339,10 @@ def test_large_preset_has_its_own_checkpoints_and_trains_what_it_checks(tmp_path
         large.train_config("baseline").model_overrides
     )
     assert DEMO_OVERRIDES["loss"] == {"plan_cls_loss": "ce"}  # not changed in place by the preset
+    for row in ("beyondsight", "baseline", "prior"):  # every row plans from the odometry it is given
+        overrides = large.train_config(row).model_overrides
+        assert overrides["plan_from_odometry"] and overrides["ego_odometry"]
+    assert "plan_from_odometry" not in default.train_config("beyondsight").model_overrides
     # what the preset trains is what its committed-checkpoint check accepts, and nothing else
     data = tmp_path / "data"
     (data / "v").mkdir(parents=True)
@@ -349,6 +353,22 @@ def test_large_preset_has_its_own_checkpoints_and_trains_what_it_checks(tmp_path
     assert checkpoint_fit(ckpt, large, data, "v", "beyondsight").ok
     assert not checkpoint_fit(ckpt, large, data, "v", "baseline").ok  # no visibility evidence there
     assert not checkpoint_fit(ckpt, default, data, "v", "beyondsight").ok
+
+
+def test_the_committed_large_rows_were_trained_with_the_preset_they_serve() -> None:
+    """Each committed row of `--preset large` holds the schedule and overrides the preset checks
+    (`checkpoint_fit`'s first test), so the demo does not retrain it on the preset's data."""
+    from beyondsight.core.ablations import ABLATIONS
+    from beyondsight.demo import MODELS
+
+    large = DemoConfig.large()
+    rows = {name: ablation for name, ablation, _ in MODELS} | {f"ablation-{a}": a for a in large.ablations}
+    assert set(ABLATIONS) >= set(rows.values())
+    for name, ablation in rows.items():
+        trained = json.loads((large.checkpoint_dir(name) / "meta.json").read_text())["train_config"]
+        assert trained["model_overrides"] == large.overrides_for(ablation), name
+        schedule = (trained["stage1_epochs"], trained["stage2_epochs"])
+        assert schedule == (large.stage1_epochs, large.stage2_epochs), name
 
 
 def test_demo_command_line_preset(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture) -> None:

@@ -229,8 +229,9 @@ class DemoConfig:
         """160 scenes of the nuScenes-like class mix with 5 sweeps, the visibility raster and
         augmentation, on the settings that measured best on that data (docs/experiments.md,
         2026-12-18 and 2026-12-19): the encoder's full learning rate in stage 1, hidden targets no
-        slot carried left out of the loss, boxes called hidden scored by class confidence alone."""
-        overrides = DEMO_OVERRIDES | {"bev": {"subcell": True},
+        slot carried left out of the loss, boxes called hidden scored by class confidence alone; and
+        plans as offsets from the odometry's constant-velocity plan (2026-12-23)."""
+        overrides = DEMO_OVERRIDES | {"bev": {"subcell": True}, "plan_from_odometry": True,
                                       "loss": DEMO_OVERRIDES["loss"] | {"uncarried_hidden": "ignore"}}  # fmt: skip
         return cls(scenes=160, stage1_epochs=3.0, stage2_epochs=0.5, model_overrides=overrides, parallel=2,
                    traffic="nuscenes", lidar_sweeps=5, visibility=True, augment=True, encoder_lr_mult=(1.0, 0.1),
