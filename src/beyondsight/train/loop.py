@@ -184,13 +184,13 @@ def _check_resume(payload: dict, cfg: TrainConfig, path: Path) -> None:
     """A checkpoint of another model cannot continue this run; say so before loading weights."""
     old = payload["config"]
     for key in ("preset", "ablation", "model_overrides"):
-        if key == "model_overrides" and _another_stage2(payload, old.get(key), cfg.model_overrides):
+        before, now = old.get(key), getattr(cfg, key)
+        if before == now or (key == "model_overrides" and _another_stage2(payload, before, now)):
             continue
-        if old.get(key) != getattr(cfg, key):
-            raise BeyondSightError(
-                f"{path}: field 'config.{key}': {old.get(key)!r} does not match this run's "
-                f"{getattr(cfg, key)!r}; use another --work-dir or the same settings to resume"
-            )
+        raise BeyondSightError(
+            f"{path}: field 'config.{key}': {before!r} does not match this run's "
+            f"{now!r}; use another --work-dir or the same settings to resume"
+        )
 
 
 def _another_stage2(payload: dict, before: object, now: dict) -> bool:
