@@ -224,6 +224,39 @@ def test_the_stage1_snapshot_restarts_stage2_with_another_schedule(
         train(data, "v1.0-sim-permanence", other, detector, resume=True)
 
 
+def test_a_longer_stage1_goes_on_from_the_snapshot_on_the_longer_cosine(data: Path, tmp_path: Path) -> None:
+    from beyondsight.train.loop import _lr_factor
+
+    cfg = TrainConfig(batch_size=2, stage1_epochs=0.25, stage2_epochs=0.25, warmup_iters=1,
+                      model_overrides=TINY)  # fmt: skip
+    short = tmp_path / "short"
+    train(data, "v1.0-sim-permanence", short, cfg)
+    snap = torch.load(short / "stage1.pt", weights_only=True)
+    per_epoch = snap["steps_per_epoch"]
+    done, total = round(0.25 * per_epoch), round(0.75 * per_epoch)
+    assert 1 < done < total
+    longer = tmp_path / "longer"
+    longer.mkdir()
+    (longer / "checkpoint.pt").write_bytes((short / "stage1.pt").read_bytes())
+    logs: list[str] = []
+    cfg3 = TrainConfig(**{**cfg.__dict__, "stage1_epochs": 0.75})
+    hist = torch.load(train(data, "v1.0-sim-permanence", longer, cfg3, resume=True, log=logs.append),
+                      weights_only=True)["history"]  # fmt: skip
+    assert "stage 1 of 0.75 epochs goes on from the end of the checkpoint's 0.25" in logs
+    assert f"resuming stage 1 at step {done}" in logs
+    assert [h["step"] for h in hist if h["stage"] == 1] == list(range(done + 1, total + 1))
+    assert [h["step"] for h in hist if h["stage"] == 2] == list(range(1, round(0.25 * per_epoch) + 1))
+    # the first step after the snapshot has the longer cosine's learning rate at that step, not a
+    # restarted schedule's peak
+    assert hist[0]["lr"] == pytest.approx(cfg.lr_stage1 * _lr_factor(done, total, 1))
+    assert hist[0]["lr"] < cfg.lr_stage1
+    # the same or a shorter stage 1 from the snapshot goes straight to stage 2
+    (longer / "checkpoint.pt").write_bytes((short / "stage1.pt").read_bytes())
+    logs.clear()
+    train(data, "v1.0-sim-permanence", longer, cfg, resume=True, log=logs.append)
+    assert "resuming stage 2 at step 0" in logs
+
+
 def test_exported_checkpoint_is_half_precision_and_loads(data: Path, tmp_path: Path) -> None:
     from beyondsight.train.loop import export_checkpoint
 

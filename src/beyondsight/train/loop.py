@@ -193,6 +193,29 @@ def _check_resume(payload: dict, cfg: TrainConfig, path: Path) -> None:
         )
 
 
+def _stage_steps(epochs: float, max_steps: int | None, steps_per_epoch: int) -> int:
+    """The steps of one stage: its epochs on this run's epoch length, capped by ``max_steps``."""
+    total = max(1, round(epochs * steps_per_epoch))
+    return total if max_steps is None else min(total, max_steps)
+
+
+def _longer_stage1(payload: dict, cfg: TrainConfig, steps_per_epoch: int) -> int | None:
+    """The step at which stage 1 goes on when a checkpoint written at its end (stage 2, step 0; a
+    stage-1 snapshot) resumes with more stage-1 epochs than it was trained for; None otherwise.
+
+    Stage 1 then follows the longer schedule's cosine from where the shorter one ended, so its
+    learning rate rises again to the longer schedule's value at that step; the optimizer's moments
+    start afresh, as the end-of-stage checkpoint keeps none."""
+    old = payload.get("config", {})
+    at_end = (payload.get("stage"), payload.get("step")) == (2, 0)
+    if not at_end or not cfg.stage1_epochs > old.get("stage1_epochs", 0):
+        return None
+    old_epoch = payload.get("steps_per_epoch") or steps_per_epoch
+    trained = _stage_steps(old["stage1_epochs"], old.get("max_steps"), old_epoch)
+    done = round(trained * steps_per_epoch / old_epoch)
+    return done if done < _stage_steps(cfg.stage1_epochs, cfg.max_steps, steps_per_epoch) else None
+
+
 def _another_stage2(payload: dict, before: object, now: dict) -> bool:
     """Whether a checkpoint at step 0 of stage 2 differs from this run's overrides only in
     `STAGE2_ONLY_OVERRIDES`: the same stage-1 weights, another stage 2."""
@@ -319,6 +342,11 @@ def train(
         model.load_state_dict(state_payload["model"])
         start_stage = state_payload["stage"]
         start_step = resume_step(state_payload, steps_per_epoch, say)
+        longer = _longer_stage1(state_payload, cfg, steps_per_epoch)
+        if longer is not None:
+            start_stage, start_step = 1, longer
+            say(f"stage 1 of {cfg.stage1_epochs:g} epochs goes on from the end of the checkpoint's "
+                f"{state_payload['config']['stage1_epochs']:g}")  # fmt: skip
         history = state_payload.get("history", [])
         say(f"resuming stage {start_stage} at step {start_step}")
     board = _tensorboard(work) if rank == 0 else None
@@ -335,9 +363,7 @@ def train(
         if stage < start_stage:
             continue
         epochs = cfg.stage1_epochs if stage == 1 else cfg.stage2_epochs
-        total = max(1, round(epochs * steps_per_epoch))
-        if cfg.max_steps is not None:
-            total = min(total, cfg.max_steps)
+        total = _stage_steps(epochs, cfg.max_steps, steps_per_epoch)
         lr = cfg.lr_stage1 if stage == 1 else cfg.lr_stage2
         mult = cfg.backbone_mult_stage1 if stage == 1 else cfg.backbone_mult_stage2
         opt = adamw(model, lr, mult, cfg.weight_decay)
