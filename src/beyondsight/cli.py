@@ -234,6 +234,11 @@ def _add_predict(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--hidden-score", default="as-trained", choices=HIDDEN_SCORES,
                    help="score of a box the observability head calls hidden: as the checkpoint was trained "
                         "(class x centerness), or 'class': class confidence alone (decode rule, no retraining)")  # fmt: skip
+    p.add_argument("--num-decode", type=int, default=None, metavar="N",
+                   help="boxes per sample (default: the checkpoint's num_decode; the devkit takes at most 500)")  # fmt: skip
+    p.add_argument("--per-class-decode", action="store_true",
+                   help="a box per (query, class) pair rather than per query under its best class, so that "
+                        "a query whose class is in doubt is output under each (decode rule, no retraining)")  # fmt: skip
     p.set_defaults(func=_run_predict)
 
 
@@ -253,6 +258,8 @@ def _run_predict(args: argparse.Namespace) -> None:
         args.device,
         progress=True,
         hidden_score=args.hidden_score,
+        per_class_decode=args.per_class_decode,
+        num_decode=args.num_decode,
     )
     print(f"wrote {write_results(res, args.out)} ({len(res['results'])} samples)")
     if args.tracking_out:

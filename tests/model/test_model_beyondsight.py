@@ -286,6 +286,47 @@ def test_hidden_boxes_can_be_scored_without_centerness() -> None:
         preset("sim-small", observability_head=False, hidden_score_without_centerness=True)
 
 
+def test_the_per_class_decode_outputs_a_query_under_each_class_it_might_be() -> None:
+    """``decode_per_class``: the candidates are (query, class) pairs scored cls x centerness, so the
+    top ``num_decode`` are the best pairs; a query in doubt between two classes is output under
+    both, and only its best class keeps the track id. Class-aware NMS does not merge the two."""
+    import dataclasses
+
+    from beyondsight.model.anchors import decode_boxes
+
+    torch.manual_seed(0)
+    model = build_model("sim-small", **TINY).eval()
+    state = None
+    with torch.no_grad():
+        for t in range(2):
+            out, state = model(lidar_batch(2, seed=t, scene_start=t == 0), state)
+    # query 0 reads as a pedestrian (5), perhaps a bicycle (7); nothing else
+    out.posterior.cls[:, 0] = -20.0
+    out.posterior.cls[:, 0, 5], out.posterior.cls[:, 0, 7] = 6.0, 4.0
+    out.track_ids[:, 0] = 7
+    pair = out.posterior.cls.sigmoid() * out.posterior.quality[..., :1].sigmoid()  # (B, N, C)
+    k = model.cfg.num_decode
+    nms_off = dataclasses.replace(model.cfg, decode_nms_radius=None, track_handover=False)
+    for cfg in (nms_off, model.cfg):
+        model.cfg = dataclasses.replace(cfg, decode_per_class=False)
+        one = model.decode(out)
+        model.cfg = dataclasses.replace(cfg, decode_per_class=True)
+        per_class = model.decode(out)
+        for i in range(2):
+            box0 = decode_boxes(out.posterior.anchor[i, :1])
+            for res, labels in ((one[i], [5]), (per_class[i], [5, 7])):
+                at0 = (res["boxes"] == box0).all(dim=-1)
+                assert sorted(res["labels"][at0].tolist()) == labels
+                assert res["track_ids"][at0].tolist() == [
+                    7 if c == 5 else -1 for c in res["labels"][at0].tolist()
+                ]
+            if cfg.decode_nms_radius is None:
+                torch.testing.assert_close(per_class[i]["scores"], pair[i].flatten().topk(k).values)
+                torch.testing.assert_close(one[i]["scores"], pair[i].max(dim=-1).values.topk(k).values)
+    # the default is SparseDrive's decode, one box per query
+    assert not preset("sim-small").decode_per_class
+
+
 def test_tolerance_centerness_changes_only_the_hidden_targets_centerness_loss() -> None:
     """``loss.hidden_centerness="tolerance"`` reads the batch's (t, v, a): on the same outputs it
     lowers the prior / fusion centerness loss (hidden targets are forgiven part of their error),

@@ -149,6 +149,18 @@ def test_predict_output_passes_the_evaluation_checks(data: Path, tmp_path: Path)
     ):
         predict(base, data, "v1.0-sim", "val", hidden_score="class")
 
+    # --per-class-decode and --num-decode: the checkpoint's fields, overridden at decode
+    wide = predict(
+        ckpt, data, "v1.0-sim-permanence", "val", batch_size=2, per_class_decode=True, num_decode=7
+    )
+    assert (wide["meta"]["per_class_decode"], wide["meta"]["num_decode"]) == (True, 7)
+    assert max(len(b) for b in wide["results"].values()) <= 7 < max(len(b) for b in res["results"].values())
+    assert any(
+        len({tuple(b["translation"]) for b in boxes}) < len(boxes) for boxes in wide["results"].values()
+    )
+    with pytest.raises(BeyondSightError, match=r"--num-decode must be in \[1, 500\], got 501"):
+        predict(ckpt, data, "v1.0-sim-permanence", "val", num_decode=501)
+
 
 def test_the_devkit_reads_the_tracking_submission(data: Path, tmp_path: Path) -> None:
     from nuscenes.eval.common.config import config_factory

@@ -20,6 +20,8 @@ for the interface contract.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch
 from torch import Tensor, nn
 
@@ -370,25 +372,37 @@ class BeyondSightModel(nn.Module):
         """Per sample: top ``num_decode`` posterior boxes, score = cls x sigmoid(centerness) (cls alone for a
         box called hidden under ``hidden_score_without_centerness``); see `batch.py`.
 
-        With ``decode_nms_radius`` the detections are the top ``num_decode`` survivors of circle NMS
-        (`nms.py`); the plan is still rescored against the plain top ``num_decode``, as SparseDrive's.
+        A box is a slot under its best class, or with ``decode_per_class`` a (slot, class) pair, so
+        that a slot may be output under a second class it might be (Sparse4D's decoder without
+        track ids); only a slot's best class keeps its track id. With ``decode_nms_radius`` the
+        detections are the top ``num_decode`` survivors of circle NMS (`nms.py`); the plan is still
+        rescored against the plain top ``num_decode``, as SparseDrive's.
         """
         cfg = self.cfg
         post = outputs.posterior
-        b, n = post.cls.shape[:2]
+        b, n, c = post.cls.shape
         prob = post.cls.sigmoid()
-        score, label = prob.max(dim=-1)
+        best, label = prob.max(dim=-1)
+        quality = torch.ones_like(best)
         if post.quality is not None:
             quality = post.quality[..., 0].sigmoid()
             if cfg.hidden_score_without_centerness:  # the config ensures the observability head
                 quality = quality.masked_fill(outputs.observability < 0, 1.0)
-            score = score * quality
-        k = min(cfg.num_decode, n)
+        if cfg.decode_per_class:  # candidates (slot, class), ordered slot-major
+            score = (prob * quality[..., None]).flatten(1)
+            slot = torch.arange(n, device=prob.device).repeat_interleave(c).expand(b, -1)
+            label_of = torch.arange(c, device=prob.device).repeat(n).expand(b, -1)
+            primary = label_of == label.repeat_interleave(c, dim=1)
+        else:
+            score, label_of = best * quality, label
+            slot = torch.arange(n, device=prob.device).expand(b, -1)
+            primary = torch.ones_like(label, dtype=torch.bool)
+        k = min(cfg.num_decode, score.shape[1])
         radius = None if cfg.decode_nms_radius is None else score.new_tensor(cfg.decode_nms_radius)
         results = []
         for i in range(b):
-            idx = score[i].topk(k).indices
-            res = self._detections(outputs, i, idx, score[i], label[i])
+            cand = Candidates(slot[i], score[i], label_of[i], primary[i])
+            res = self._detections(outputs, i, cand.take(score[i].topk(k).indices))
             if outputs.plan_reg is not None and outputs.plan_cls is not None:
                 cmd = int(outputs.command[i])
                 plans, plan_scores = outputs.plan_reg[i, cmd], outputs.plan_cls[i, cmd]
@@ -397,12 +411,15 @@ class BeyondSightModel(nn.Module):
                     plan_scores = rescore_plans(plans, plan_scores, res["top_traj"], res["boxes"], mask)
                 res["plan"] = plans[plan_scores.argmax()]
             if radius is not None:
-                survivors, ids = circle_nms(
-                    post.anchor[i, :, :2], score[i], label[i], radius, outputs.track_ids[i]
-                )
-                ns, nidx = torch.where(survivors, score[i], torch.full_like(score[i], -1.0)).topk(k)
+                # NMS over the best n candidates in slot order (all slots when one box per slot)
+                pool = cand.take(score[i].topk(n).indices.sort().values)
+                ids = torch.where(pool.primary, outputs.track_ids[i, pool.slot], -1)
+                xy = post.anchor[i, pool.slot, :2]
+                survivors, ids = circle_nms(xy, pool.score, pool.label, radius, ids)
+                ranked = torch.where(survivors, pool.score, torch.full_like(pool.score, -1.0))
+                ns, nidx = ranked.topk(min(k, n))
                 kept = nidx[ns >= 0]
-                res.update(self._detections(outputs, i, kept, score[i], label[i]))
+                res.update(self._detections(outputs, i, pool.take(kept)))
                 assert ids is not None
                 res["track_ids"] = ids[kept]
             res.pop("top_traj", None)
@@ -410,22 +427,36 @@ class BeyondSightModel(nn.Module):
         return results
 
     @staticmethod
-    def _detections(outputs: Outputs, i: int, idx: Tensor, score: Tensor, label: Tensor) -> dict[str, Tensor]:
-        """Sample ``i``'s posterior slots ``idx`` as decoded detections (on the model's device)."""
-        boxes = decode_boxes(outputs.posterior.anchor[i, idx])
+    def _detections(outputs: Outputs, i: int, cand: Candidates) -> dict[str, Tensor]:
+        """Sample ``i``'s decoded detections ``cand`` (on the model's device)."""
+        boxes = decode_boxes(outputs.posterior.anchor[i, cand.slot])
         obs = (
-            outputs.observability[i, idx].sigmoid()
+            outputs.observability[i, cand.slot].sigmoid()
             if outputs.observability is not None
-            else torch.ones_like(score[idx])
+            else torch.ones_like(cand.score)
         )
-        res = {"boxes": boxes, "scores": score[idx], "labels": label[idx], "track_ids": outputs.track_ids[i, idx],
+        ids = torch.where(cand.primary, outputs.track_ids[i, cand.slot], -1)
+        res = {"boxes": boxes, "scores": cand.score, "labels": cand.label, "track_ids": ids,
                "observability": obs}  # fmt: skip
         if outputs.motion_reg is not None and outputs.motion_cls is not None:
-            trajs = outputs.motion_reg[i, idx] + boxes[:, None, None, :2]
-            traj_scores = outputs.motion_cls[i, idx].softmax(dim=-1)
+            trajs = outputs.motion_reg[i, cand.slot] + boxes[:, None, None, :2]
+            traj_scores = outputs.motion_cls[i, cand.slot].softmax(dim=-1)
             res.update(trajs=trajs, traj_scores=traj_scores,
-                       top_traj=trajs[torch.arange(len(idx), device=trajs.device), traj_scores.argmax(dim=-1)])  # fmt: skip
+                       top_traj=trajs[torch.arange(len(cand.slot), device=trajs.device), traj_scores.argmax(dim=-1)])  # fmt: skip
         return res
+
+
+class Candidates(NamedTuple):
+    """Decode candidates of one sample: the slot each comes from, its score and class, and whether
+    the class is the slot's best (only then does it carry the slot's track id)."""
+
+    slot: Tensor
+    score: Tensor
+    label: Tensor
+    primary: Tensor
+
+    def take(self, idx: Tensor) -> Candidates:
+        return Candidates(*(t[idx] for t in self))
 
 
 def _restrict_to_observable(

@@ -178,6 +178,11 @@ class ModelConfig:
     #: without the centerness factor: centerness learns the position error, which grows while an actor
     #: is hidden, whereas the evaluation's adaptive tolerance grows with it (docs/experiments.md).
     hidden_score_without_centerness: bool = False
+    #: every (slot, class) pair is a decode candidate instead of each slot under its best class (Sparse4D's
+    #: decoder without track ids): a slot whose class is in doubt, such as a bicycle the model reads as
+    #: a pedestrian or a motorcycle, is output under each class, ranked among that class's boxes; only
+    #: the best class keeps the track id. False: SparseDrive's decode, one class per slot.
+    decode_per_class: bool = False
     #: a slot gets a new track id once its confidence reaches this (SparseDrive: 0.2).
     tracking_threshold: float = 0.2
     #: at inference a fresh slot that replaces a propagated slot on an actor continues its track id

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from ..core.classes import DETECTION_NAMES, TRACKING_NAMES
-from ..core.constants import HIDDEN_SCORES
+from ..core.constants import HIDDEN_SCORES, MAX_BOXES_PER_SAMPLE
 from ..core.errors import BeyondSightError
 from ..core.geometry import yaw_to_quaternion
 from ..core.io import write_text_atomic
@@ -88,18 +88,24 @@ def predict(
     device: str = "cpu",
     progress: bool = False,
     hidden_score: str = "as-trained",
+    per_class_decode: bool = False,
+    num_decode: int | None = None,
 ) -> dict:
     """Results of a checkpoint on a split, as the nuScenes submission dict (plus trajs and plans).
 
     ``hidden_score``: "as-trained" decodes as the checkpoint's config says; "class" scores a box the
     observability head calls hidden by its class confidence alone (`ModelConfig.
-    hidden_score_without_centerness`), a decode rule that needs no retraining.
+    hidden_score_without_centerness`), a decode rule that needs no retraining. ``per_class_decode``:
+    a box per (slot, class) pair (`ModelConfig.decode_per_class`), another such rule; ``num_decode``:
+    boxes per sample instead of the checkpoint's (at most `MAX_BOXES_PER_SAMPLE`, the devkit's cap).
     """
     from ..core.allocator import keep_freed_memory
     from ..core.progress import progress_bar
 
     if batch_size < 1:
         raise BeyondSightError(f"--batch-size must be at least 1, got {batch_size}")
+    if num_decode is not None and not 1 <= num_decode <= MAX_BOXES_PER_SAMPLE:
+        raise BeyondSightError(f"--num-decode must be in [1, {MAX_BOXES_PER_SAMPLE}], got {num_decode}")
     device = resolve_device(device)
     if device.type == "cpu":
         torch.set_num_threads(1)  # see `loop.train`: small ops, thread hand-offs dominate
@@ -116,6 +122,10 @@ def predict(
                 f"(this is {cfg['ablation']!r})"
             )
         model.cfg = dataclasses.replace(model.cfg, hidden_score_without_centerness=True)
+    if per_class_decode:
+        model.cfg = dataclasses.replace(model.cfg, decode_per_class=True)
+    if num_decode is not None:
+        model.cfg = dataclasses.replace(model.cfg, num_decode=num_decode)
     aware = ABLATIONS[cfg["ablation"]]["temporal_prior"]
     ds = SceneDataset(dataroot, version, split, model.cfg.point_cloud_range, observability_aware=aware,
                       image_size=camera_input_size(model.cfg), lidar_sweeps=lidar_sweeps(model.cfg))  # fmt: skip
@@ -147,7 +157,8 @@ def predict(
     return {
         "meta": {"use_lidar": camera_input_size(model.cfg) is None, "use_camera": camera_input_size(model.cfg) is not None, "use_radar": False, "use_map": False,
                  "use_external": False, "checkpoint": str(checkpoint), "ablation": cfg["ablation"],
-                 "hidden_score": hidden_score},
+                 "hidden_score": hidden_score, "per_class_decode": per_class_decode,
+                 "num_decode": model.cfg.num_decode},
         "results": results,
         "plans": plans,
     }  # fmt: skip
