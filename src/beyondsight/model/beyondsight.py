@@ -413,9 +413,10 @@ class BeyondSightModel(nn.Module):
             if radius is not None:
                 # NMS over the best n candidates in slot order (all slots when one box per slot)
                 pool = cand.take(score[i].topk(n).indices.sort().values)
-                ids = torch.where(pool.primary, outputs.track_ids[i, pool.slot], -1)
                 xy = post.anchor[i, pool.slot, :2]
-                survivors, ids = circle_nms(xy, pool.score, pool.label, radius, ids)
+                survivors, ids = circle_nms(
+                    xy, pool.score, pool.label, radius, pool.track_ids(outputs.track_ids[i])
+                )
                 ranked = torch.where(survivors, pool.score, torch.full_like(pool.score, -1.0))
                 ns, nidx = ranked.topk(min(k, n))
                 kept = nidx[ns >= 0]
@@ -435,8 +436,7 @@ class BeyondSightModel(nn.Module):
             if outputs.observability is not None
             else torch.ones_like(cand.score)
         )
-        ids = torch.where(cand.primary, outputs.track_ids[i, cand.slot], -1)
-        res = {"boxes": boxes, "scores": cand.score, "labels": cand.label, "track_ids": ids,
+        res = {"boxes": boxes, "scores": cand.score, "labels": cand.label, "track_ids": cand.track_ids(outputs.track_ids[i]),
                "observability": obs}  # fmt: skip
         if outputs.motion_reg is not None and outputs.motion_cls is not None:
             trajs = outputs.motion_reg[i, cand.slot] + boxes[:, None, None, :2]
@@ -457,6 +457,10 @@ class Candidates(NamedTuple):
 
     def take(self, idx: Tensor) -> Candidates:
         return Candidates(*(t[idx] for t in self))
+
+    def track_ids(self, slot_ids: Tensor) -> Tensor:
+        """Each candidate's track id from its slot's ``slot_ids``, -1 (none) where not its slot's best class."""
+        return torch.where(self.primary, slot_ids[self.slot], -1)
 
 
 def _restrict_to_observable(

@@ -121,11 +121,10 @@ def predict(
                 f"{checkpoint}: --hidden-score class needs a model with the observability head "
                 f"(this is {cfg['ablation']!r})"
             )
-        model.cfg = dataclasses.replace(model.cfg, hidden_score_without_centerness=True)
-    if per_class_decode:
-        model.cfg = dataclasses.replace(model.cfg, decode_per_class=True)
-    if num_decode is not None:
-        model.cfg = dataclasses.replace(model.cfg, num_decode=num_decode)
+    decode = {"hidden_score_without_centerness": True} if hidden_score == "class" else {}
+    decode |= {"decode_per_class": True} if per_class_decode else {}
+    decode |= {"num_decode": num_decode} if num_decode is not None else {}
+    model.cfg = dataclasses.replace(model.cfg, **decode)  # decode rules: no weights change
     aware = ABLATIONS[cfg["ablation"]]["temporal_prior"]
     ds = SceneDataset(dataroot, version, split, model.cfg.point_cloud_range, observability_aware=aware,
                       image_size=camera_input_size(model.cfg), lidar_sweeps=lidar_sweeps(model.cfg))  # fmt: skip
