@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from beyondsight.core.constants import MAX_BOXES_PER_SAMPLE
 from beyondsight.demo import DemoConfig, demo
 from train_overrides import TINY
 
@@ -31,6 +32,8 @@ def test_demo_quick_end_to_end(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) 
         visibility=True,
         augment=True,
         hidden_score="class",
+        per_class_decode=True,
+        num_decode=40,
         bootstrap_draws=4,
     )
     report = demo(tmp_path / "w", cfg, retrain=True, log=logs.append)
@@ -52,7 +55,13 @@ def test_demo_quick_end_to_end(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) 
     rules = {
         n: (work / n / "hidden_score.txt").read_text().strip() for n in ("beyondsight", "ablation-prior")
     }
-    assert rules == {"beyondsight": "class", "ablation-prior": "as-trained"}  # no observability head
+    # no observability head: no hidden-score rule; the other decode rules apply to every row
+    assert rules == {"beyondsight": "class per-class-decode num-decode=40",
+                     "ablation-prior": "as-trained per-class-decode num-decode=40"}  # fmt: skip
+    assert "a box per (query, class) pair" in page and "40 boxes per sample" in page
+    results = json.loads((work / "beyondsight" / "results.json").read_text())
+    assert results["meta"]["per_class_decode"] and results["meta"]["num_decode"] == 40
+    assert max(len(boxes) for boxes in results["results"].values()) <= 40
     for title in ("Open-loop planning", "Observability-conditioned (unobs)", "Label quality", "Adaptive matching",
                   "Object permanence by occlusion duration", "Ablation", "Upper bound on mAP_unobs"):  # fmt: skip
         assert title in page
@@ -312,7 +321,8 @@ def test_demo_refuses_a_bad_configuration_in_one_line(tmp_path: Path, capsys: py
     from beyondsight.demo import DemoError
 
     bad_configs = (DemoConfig(lidar_sweeps=0), DemoConfig(scenes=1), DemoConfig(traffic="rush-hour"),
-                   DemoConfig(hidden_score="centerness"))  # fmt: skip
+                   DemoConfig(hidden_score="centerness"), DemoConfig(num_decode=0),
+                   DemoConfig(num_decode=MAX_BOXES_PER_SAMPLE + 1))  # fmt: skip
     for bad in bad_configs:
         with pytest.raises(DemoError, match="demo: traffic"):
             demo(tmp_path / "w", bad)

@@ -25,7 +25,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .core.constants import HIDDEN_SCORES
+from .core.constants import HIDDEN_SCORES, MAX_BOXES_PER_SAMPLE
 from .core.errors import BeyondSightError
 from .core.workers import worker_pool
 from .nuscenes.schema import PERMANENCE_SUFFIX
@@ -79,21 +79,19 @@ def _score_job(args: tuple) -> tuple[dict, dict, dict[str, float]]:
     from .eval.persistence_bound import persistence_bounds
     from .train.predict import predict, write_results
 
-    name, out_dir, data, gt, tol, inputs_key, hidden_score = args
+    name, out_dir, data, gt, tol, inputs_key, rule = args
     out_dir = Path(out_dir)
     timings: dict[str, float] = {}
     res_path, rule_path = out_dir / "results.json", out_dir / HIDDEN_SCORE_FILE
     made_with = rule_path.read_text().strip() if rule_path.exists() else "as-trained"
-    if not res_path.exists() or made_with != hidden_score:
+    if not res_path.exists() or made_with != decode_label(rule):
         res = _timed(
             timings,
             f"predict {name}",
-            lambda: predict(
-                out_dir / "model.pt", data, PERM_VERSION, "val", progress=True, hidden_score=hidden_score
-            ),
+            lambda: predict(out_dir / "model.pt", data, PERM_VERSION, "val", progress=True, **rule),
         )
         write_results(res, res_path)
-        write_text_atomic(rule_path, hidden_score + "\n")
+        write_text_atomic(rule_path, decode_label(rule) + "\n")
     st = res_path.stat()
     key = hashlib.sha1(
         (inputs_key + _file_sha1(str(res_path.resolve()), st.st_size, st.st_mtime_ns)).encode()
@@ -211,6 +209,10 @@ class DemoConfig:
     #: `predict --hidden-score` of the rows with the observability head ("class": a box called hidden
     #: is scored by its class confidence alone); a decode rule, so committed checkpoints still fit
     hidden_score: str = "as-trained"
+    #: `predict --per-class-decode` for every row (a box per (query, class) pair) and `predict
+    #: --num-decode` (boxes per sample; None: the model's own); decode rules too
+    per_class_decode: bool = False
+    num_decode: int | None = None
     #: scene draws of the bootstrap in the report (`eval.bootstrap`: the spread of every figure over
     #: val splits of this size, and BeyondSight against each baseline, paired)
     bootstrap_draws: int = 200
@@ -262,6 +264,11 @@ class DemoConfig:
 
         return self.hidden_score if ABLATIONS[ablation]["observability_head"] else "as-trained"
 
+    def decode_of(self, ablation: str) -> dict:
+        """The `predict` decode rules of one row, as its keyword arguments."""
+        return {"hidden_score": self.hidden_score_of(ablation), "per_class_decode": self.per_class_decode,
+                "num_decode": self.num_decode}  # fmt: skip
+
     def overrides_for(self, ablation: str) -> dict:
         """The model overrides of one row: `model_overrides` with the input switches merged into
         its ``bev`` entry; the visibility evidence only where the row has the fusion decoder."""
@@ -284,8 +291,20 @@ class DemoError(BeyondSightError):
     """The demo would do something the user has not asked for (hours of training)."""
 
 
-#: beside a row's results.json: the `predict --hidden-score` rule it was decoded with
+#: beside a row's results.json: the decode rules it was made with (`decode_label`)
 HIDDEN_SCORE_FILE = "hidden_score.txt"
+
+
+def decode_label(rule: dict) -> str:
+    """One line naming `predict`'s decode rules ``rule`` (`DemoConfig.decode_of`): the
+    ``--hidden-score`` value, then ``per-class-decode`` and ``num-decode=N`` where set (so a work
+    dir from before those rules keeps its predictions)."""
+    parts = [rule["hidden_score"]] + ["per-class-decode"] * bool(rule.get("per_class_decode"))
+    return " ".join(
+        parts + ([f"num-decode={rule['num_decode']}"] if rule.get("num_decode") is not None else [])
+    )
+
+
 #: beside the demo's data: `DemoConfig.data_key` of the configuration that simulated it
 DATA_KEY_FILE = "demo_data.json"
 
@@ -363,10 +382,12 @@ def demo(
         or cfg.lidar_sweeps < 1
         or cfg.scenes < 2
         or (cfg.hidden_score not in HIDDEN_SCORES)
+        or not (cfg.num_decode is None or 1 <= cfg.num_decode <= MAX_BOXES_PER_SAMPLE)
     ):
         raise DemoError(f"demo: traffic {cfg.traffic!r} (one of {sorted(TRAFFIC_PRESETS)}), lidar_sweeps "
                         f"{cfg.lidar_sweeps} (>= 1), scenes {cfg.scenes} (>= 2: a train and a val split), "
-                        f"hidden_score {cfg.hidden_score!r} (one of {', '.join(HIDDEN_SCORES)})")  # fmt: skip
+                        f"hidden_score {cfg.hidden_score!r} (one of {', '.join(HIDDEN_SCORES)}), num_decode "
+                        f"{cfg.num_decode} (None or 1-{MAX_BOXES_PER_SAMPLE})")  # fmt: skip
     work = Path(work_dir)
     work.mkdir(parents=True, exist_ok=True)
     data = work / "data"
@@ -453,7 +474,7 @@ def demo(
         timed(f"train {len(jobs)} models", lambda: _run_pool(_train_job, jobs, cfg.parallel))
     # scoring is single-threaded per model: one model per core
     inputs_key = _scoring_inputs_key(gt, tol)
-    score_jobs = [(name, str(work / name), str(data), gt, tol, inputs_key, cfg.hidden_score_of(ablation))
+    score_jobs = [(name, str(work / name), str(data), gt, tol, inputs_key, cfg.decode_of(ablation))
                   for name, ablation, _ in runs]  # fmt: skip
     scored = timed(
         f"score {len(runs)} models",
@@ -497,6 +518,8 @@ def demo(
         + ["a visibility raster"] * cfg.visibility
         + ["augmentation"] * cfg.augment
         + ["boxes called hidden scored by class confidence alone"] * (cfg.hidden_score == "class")
+        + ["a box per (query, class) pair"] * cfg.per_class_decode
+        + [f"{cfg.num_decode} boxes per sample"] * (cfg.num_decode is not None)
     )
     data_note = (f"the embedded simulator, one seed ({cfg.seed}), {cfg.scenes} scenes of {cfg.n_keyframes} keyframes at "
                  f"2 Hz, {lidar} (radar: point counts only), no cameras, {', '.join(extras)}; val: {n_val} scenes, "

@@ -59,8 +59,15 @@ def _figures(m: dict[str, Any]) -> dict[str, float]:
             "collision_all_avg": m["planning"]["all"]["collision_all"]["avg"]}  # fmt: skip
 
 
-def test_a_draw_scores_as_evaluate_scores_the_resampled_split() -> None:
+@pytest.mark.parametrize("tied_scores", [False, True])
+def test_a_draw_scores_as_evaluate_scores_the_resampled_split(tied_scores: bool) -> None:
+    """The draws keep the full split's matching and only rank again: with scores tied across
+    samples too (rounded to 0.1), where the devkit's order breaks ties by the position in the file."""
     gt, res = _case(0.8)
+    if tied_scores:
+        for boxes in res["results"].values():
+            for b in boxes:
+                b["detection_score"] = round(b["detection_score"], 1)
     inputs = _load(gt, {"m": res}, normalize_tolerance(None), "any")
     scenes = [f"scene-{s}" for s in range(6)]
     full = dict(zip(METRICS, inputs.score(np.arange(48))[0], strict=True))

@@ -257,6 +257,19 @@ def test_bad_results_raise_one_line_naming_sample_box_and_field(name: str, make:
     assert isinstance(e.value, ValueError)
 
 
+def test_forecasts_are_read_unless_the_caller_scores_none() -> None:
+    gt, res = _split()
+    res["results"]["s0"][1].update(trajs=np.ones((6, 12, 2)).tolist(), traj_scores=[0.5] * 6)
+    g = load_gt(gt)
+    p = load_results(res, g)
+    assert p.has_trajectories() and p.trajs[1].shape == (6, 12, 2)
+    skipped = load_results(res, g, trajectories=False)
+    assert not skipped.has_trajectories() and all(t is None for t in skipped.trajs)
+    np.testing.assert_array_equal(skipped.score, p.score)
+    res["results"]["s0"][1]["trajs"] = "not a forecast"  # not read, so not refused
+    assert len(load_results(res, g, trajectories=False)) == len(p)
+
+
 def test_missing_and_extra_samples_and_too_many_boxes() -> None:
     gt, res = _split()
     g = load_gt(gt)

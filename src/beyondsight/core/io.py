@@ -14,10 +14,11 @@ def read_json(path: str | os.PathLike[str], what: str = "") -> Any:
     """The JSON content of ``path``; a missing, unreadable, truncated or hostile file (invalid JSON,
     nesting too deep, an integer too long to parse) is a one-line `BeyondSightError` naming it."""
     from .errors import BeyondSightError
+    from .gc_pause import no_cycle_collection
 
     label = f"{what} {os.fspath(path)}" if what else os.fspath(path)
     try:
-        with open(path, encoding="utf-8") as f:
+        with open(path, encoding="utf-8") as f, no_cycle_collection():
             return json.load(f)
     except OSError as e:
         raise BeyondSightError(f"{label}: cannot read: {e.strerror or e}") from None

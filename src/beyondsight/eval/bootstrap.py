@@ -5,9 +5,11 @@ evaluation's, from the files already written. The val scenes are drawn with repl
 mAP_obs, mAP_unobs, L2 and the collision rate are recomputed on each draw: Efron and Tibshirani's
 percentile interval (*An Introduction to the Bootstrap*, 1993, ch. 13). Scenes, not samples, are
 the unit: the samples of one scene are strongly correlated (the same actors, the same occlusions).
-A draw is scored on the arrays loaded once (`resample_scenes` builds the same split as files, with a
-copy of a scene renamed, and `evaluate` on it gives the same detection figures; the tests hold the
-two together); the plan's figures are means over samples, each sample's error its own.
+A draw is scored on the arrays loaded and matched once: a prediction's match depends on its own
+sample alone, so a draw only ranks the drawn predictions again and recomputes AP
+(`resample_scenes` builds the same split as files, with a copy of a scene renamed, and `evaluate`
+on it gives the same detection figures bit for bit; the tests hold the two together); the plan's
+figures are means over samples, each sample's error its own.
 
 A class with no GT box in a draw scores AP 0 there, as the devkit scores it (`ap.py`): on a small
 split with rare classes, draws that miss a class score lower than the full split, so the interval
@@ -24,15 +26,15 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from beyondsight.core.constants import DEFAULT_IGNORE_RULE
 from beyondsight.core.types import NDArrayFloat, NDArrayInt
-from beyondsight.eval.detection import check_ignore_rule, evaluate_subsets, subset_specs
-from beyondsight.eval.inputs import EvalInputError, GroundTruth, PredBoxes, load_gt, load_results
+from beyondsight.eval.detection import SubsetMatches, check_ignore_rule, match_subsets, subset_specs
+from beyondsight.eval.inputs import EvalInputError, load_gt, load_results
 from beyondsight.eval.json_fields import read_json_object
 from beyondsight.eval.optional_inputs import PLAN_STEPS, load_plans
 from beyondsight.eval.planning import by_horizon, complete_samples, plan_errors
@@ -152,17 +154,12 @@ class _SampleIndex:
         return self.by_sample[np.repeat(self.starts[order], lengths) + offset], new_sample
 
 
-def _take(arrays: Any, rows: NDArrayInt, new_sample: NDArrayInt) -> Any:
-    """The struct-of-arrays ``arrays`` at ``rows``, renumbered to the samples ``new_sample``."""
-    parts = {f.name: getattr(arrays, f.name)[rows] for f in fields(arrays) if f.name != "sample"}
-    return replace(arrays, sample=new_sample, **parts)
-
-
 @dataclass(frozen=True)
 class _Model:
-    """One model's predictions, loaded once, and its plan's errors per sample (None without plans)."""
+    """One model's detection matching on the full split, where each of its predictions lies, and
+    its plan's errors per sample (None without plans)."""
 
-    preds: PredBoxes
+    matches: SubsetMatches
     index: _SampleIndex
     plan_l2: NDArrayFloat | None  # (S, 6), NaN where the sample is not scored
     plan_collision: NDArrayFloat | None  # (S, 6) collisions with any GT box the logged path has not
@@ -170,32 +167,23 @@ class _Model:
 
 @dataclass(frozen=True)
 class _Inputs:
-    """The ground truth (with each box's tolerance) and every model, read and checked once."""
+    """The ground truth and every model, read, checked and matched once."""
 
-    gt: GroundTruth
-    box_tolerance: NDArrayFloat
+    sample_tokens: tuple[str, ...]
     boxes: _SampleIndex
-    racks: _SampleIndex
     models: dict[str, _Model]
     ignore_rule: str
 
     def score(self, order: NDArrayInt) -> list[np.ndarray]:
         """`METRICS` of every model on the split made of the samples ``order`` (old indices,
-        repeated for a scene drawn more than once): the split's ground truth is built once, then
-        detection runs on each model's resampled arrays, exactly as `evaluate` scores that split;
-        planning is the mean of the samples' own errors (a plan's error depends on its sample alone)."""
-        g = self.gt
-        box_rows, box_sample = self.boxes.rows(order)
-        drawn = GroundTruth(tuple(f"{g.sample_tokens[s]}{COPY_MARK}{i}" for i, s in enumerate(order)),
-                            g.ego_translation[order], _take(g.boxes, box_rows, box_sample),
-                            _take(g.bike_racks, *self.racks.rows(order)))  # fmt: skip
-        specs = subset_specs(
-            drawn, self.box_tolerance[box_rows], ("nuscenes", "obs", "unobs"), self.ignore_rule
-        )
+        repeated for a scene drawn more than once), exactly as `evaluate` scores that split: a
+        prediction's match depends on its own sample alone, so the full split's matching is kept
+        and only the ranking and AP are redone (`SubsetMatches.split_mean_aps`); planning is the
+        mean of the samples' own errors (a plan's error depends on its sample alone)."""
+        box_rows, _ = self.boxes.rows(order)
         out = []
         for m in self.models.values():
-            det = evaluate_subsets(drawn, _take(m.preds, *m.index.rows(order)), specs, self.ignore_rule)
-            row = [det["nuscenes"]["mAP"], det["obs"]["mAP"], det["unobs"]["mAP"], np.nan, np.nan]
+            row = [*m.matches.split_mean_aps(box_rows, m.index.rows(order)[0]), np.nan, np.nan]
             if m.plan_l2 is not None and m.plan_collision is not None:
                 scored = order[np.isfinite(m.plan_l2[order, 0])]
                 if len(scored):
@@ -208,21 +196,23 @@ class _Inputs:
 def _load(
     gt: Mapping[str, Any], results: Mapping[str, Mapping[str, Any]], coefficients: Any, ignore_rule: str
 ) -> _Inputs:
-    """The ground truth and every model's inputs, read and checked once (as `evaluate` reads them)."""
+    """The ground truth and every model's inputs, read and checked once (as `evaluate` reads them,
+    less the forecasts, which no figure here uses), and matched once."""
     plans = any("plans" in r for r in results.values())
     g = load_gt(gt, need=("timeline", "ego_futures") if plans else ())
     n = len(g.sample_tokens)
+    specs = subset_specs(g, gt_tolerance(g.boxes, coefficients), ("nuscenes", "obs", "unobs"), ignore_rule)
     models = {}
     for name, r in results.items():
-        preds = load_results(r, g, name)
+        preds = load_results(r, g, name, trajectories=False)
         l2 = coll = None
         if "plans" in r:
             idx = np.flatnonzero(complete_samples(g))
             l2, coll = np.full((n, PLAN_STEPS), np.nan), np.full((n, PLAN_STEPS), np.nan)
             l2[idx], _, coll[idx] = plan_errors(g, load_plans(r["plans"], g.sample_tokens), idx)
-        models[name] = _Model(preds, _SampleIndex(preds.sample, n), l2, coll)
-    return _Inputs(g, gt_tolerance(g.boxes, coefficients), _SampleIndex(g.boxes.sample, n),
-                   _SampleIndex(g.bike_racks.sample, n), models, ignore_rule)  # fmt: skip
+        matches = match_subsets(g, preds, specs, ignore_rule)
+        models[name] = _Model(matches, _SampleIndex(preds.sample, n), l2, coll)
+    return _Inputs(g.sample_tokens, _SampleIndex(g.boxes.sample, n), models, ignore_rule)
 
 
 #: what the forked workers of `scene_bootstrap` read
@@ -262,7 +252,7 @@ def scene_bootstrap(
         for name, r in results.items()
     }
     inputs = _load(g_raw, res, normalize_tolerance(tolerance), ignore_rule)
-    scene_of = np.asarray([g_raw["samples"][t].get("scene") for t in inputs.gt.sample_tokens], dtype=object)
+    scene_of = np.asarray([g_raw["samples"][t].get("scene") for t in inputs.sample_tokens], dtype=object)
     if any(sc is None for sc in scene_of):
         raise EvalInputError("gt: field 'scene': every sample needs its scene for a scene bootstrap")
     scenes = list(dict.fromkeys(scene_of))
@@ -270,7 +260,7 @@ def scene_bootstrap(
     rng = np.random.default_rng(seed)
     picks = rng.integers(0, len(scenes), size=(n, len(scenes)))
     orders = [np.concatenate([samples_of[j] for j in row]) for row in picks]
-    value = dict(zip(inputs.models, inputs.score(np.arange(len(inputs.gt.sample_tokens))), strict=True))
+    value = dict(zip(inputs.models, inputs.score(np.arange(len(scene_of))), strict=True))
     _SHARED = inputs
     rows: list[list[np.ndarray]] = []
     try:

@@ -162,13 +162,13 @@ def _summary(
 ) -> dict[str, Any]:
     """devkit `DetectionMetrics` properties."""
     mean_dist_aps = {c: np.mean(list(d.values())) for c, d in label_aps.items()}
-    mean_ap = float(np.mean(list(mean_dist_aps.values())))
+    mean_ap_value = mean_ap(label_aps)
     tp_errors = {m: float(np.nanmean([label_tp[c][m] for c in DETECTION_NAMES])) for m in TP_METRICS}
     tp_scores = {m: max(0.0, 1.0 - tp_errors[m]) for m in TP_METRICS}
-    nds = float(MEAN_AP_WEIGHT * mean_ap + np.sum(list(tp_scores.values())))
+    nds = float(MEAN_AP_WEIGHT * mean_ap_value + np.sum(list(tp_scores.values())))
     nds = nds / float(MEAN_AP_WEIGHT + len(tp_scores))
     return {
-        "mAP": mean_ap,
+        "mAP": mean_ap_value,
         "NDS": nds,
         "tp_errors": tp_errors,
         "tp_scores": tp_scores,
@@ -388,15 +388,63 @@ def _subset_metrics(
     return res
 
 
-def evaluate_subsets(
+@dataclass(frozen=True)
+class SubsetMatches:
+    """The matching of every subset of ``specs`` (in order) at every threshold: what the metrics
+    are computed from. ``match`` / ``ignored`` are (slots * P,) over the filtered predictions
+    ``filtered.pi``, slot ``si * len(DIST_THRESHOLDS) + k`` for subset ``si`` and threshold ``k``:
+    the matched box (index into ``filtered.gi``) or -1, and whether the ignore set dropped it;
+    ``target`` is each subset's G over ``filtered.gi``.
+
+    A prediction's outcome depends only on its own sample (matching is within class x sample, in
+    score order, and a sample's predictions keep their relative order in any split that holds the
+    sample), which `bootstrap` uses to score scene draws without matching again."""
+
+    filtered: _Filtered
+    target: dict[str, NDArrayBool]
+    match: npt.NDArray[np.int32]
+    ignored: NDArrayBool
+    n_boxes: int
+    n_preds: int
+
+    def split_mean_aps(
+        self, box_rows: npt.NDArray[np.int64], pred_rows: npt.NDArray[np.int64]
+    ) -> list[float]:
+        """The mAP of every subset on another split made of the same samples: its GT boxes and
+        predictions are ``box_rows`` / ``pred_rows`` (indices into this matching's arrays, repeated
+        for a sample that occurs more than once, predictions in the new split's file order). Equal
+        bit for bit to `evaluate_subsets` on that split: only the score order is new."""
+        f, ths, n_p = self.filtered, DIST_THRESHOLDS, len(self.filtered.pi)
+        box_pos, pred_pos = np.full(self.n_boxes, -1), np.full(self.n_preds, -1)
+        box_pos[f.gi], pred_pos[f.pi] = np.arange(len(f.gi)), np.arange(n_p)
+        gpos, ppos = box_pos[box_rows], pred_pos[pred_rows]
+        gpos, ppos = gpos[gpos >= 0], ppos[ppos >= 0]
+        ranked = ppos[np.lexsort((np.arange(len(ppos)), f.p_score[ppos]))[::-1]]  # devkit order (`_filter`)
+        ranked_cls = f.p_cls[ranked]
+        by_class = [ranked[ranked_cls == c] for c in range(len(DETECTION_NAMES))]
+        out = []
+        for si, target in enumerate(self.target.values()):
+            npos = np.bincount(f.g_cls[gpos[target[gpos]]], minlength=len(DETECTION_NAMES))
+            label_aps: dict[str, dict[float, float]] = {}
+            for c, cname in enumerate(DETECTION_NAMES):
+                label_aps[cname] = {}
+                for k, th in enumerate(ths):
+                    slot = (si * len(ths) + k) * n_p
+                    idx = by_class[c][~self.ignored[slot + by_class[c]]]
+                    is_tp = self.match[slot + idx] >= 0
+                    label_aps[cname][th] = calc_ap(accumulate(is_tp, f.p_score[idx], int(npos[c]), None))
+            out.append(mean_ap(label_aps))
+        return out
+
+
+def match_subsets(
     gt: GroundTruth,
     preds: PredBoxes,
     specs: Mapping[str, SubsetSpec],
     ignore_rule: str = DEFAULT_IGNORE_RULE,
-) -> dict[str, dict[str, Any]]:
-    """Detection metrics for each `SubsetSpec` under ``ignore_rule`` (module docstring): matching
-    for all subsets, classes and thresholds in one vectorized pass over the target sets, then one
-    over the ignore sets."""
+) -> SubsetMatches:
+    """Matching for all subsets, classes and thresholds in one vectorized pass over the target
+    sets, then one over the ignore sets, under ``ignore_rule`` (module docstring)."""
     check_ignore_rule(ignore_rule)
     paper = ignore_rule == "any"
     b = gt.boxes
@@ -426,4 +474,24 @@ def evaluate_subsets(
     sm = _SlotMatcher(f, pair_pred, pair_gt, pair_dist, len(specs) * len(DIST_THRESHOLDS))
     match = _match_targets(sm, target, tol, paper)
     ignored = _match_ignores(sm, match, ignore, tol, paper)
-    return {s: _subset_metrics(gt, preds, f, si, target[s], match, ignored) for si, s in enumerate(specs)}
+    return SubsetMatches(f, target, match, ignored, len(b), len(preds.score))
+
+
+def evaluate_subsets(
+    gt: GroundTruth,
+    preds: PredBoxes,
+    specs: Mapping[str, SubsetSpec],
+    ignore_rule: str = DEFAULT_IGNORE_RULE,
+) -> dict[str, dict[str, Any]]:
+    """Detection metrics for each `SubsetSpec` under ``ignore_rule`` (module docstring), from
+    `match_subsets`."""
+    m = match_subsets(gt, preds, specs, ignore_rule)
+    return {
+        s: _subset_metrics(gt, preds, m.filtered, si, m.target[s], m.match, m.ignored)
+        for si, s in enumerate(specs)
+    }
+
+
+def mean_ap(label_aps: Mapping[str, Mapping[float, float]]) -> float:
+    """devkit `DetectionMetrics.mean_ap`: the mean over classes of the mean over thresholds."""
+    return float(np.mean([np.mean(list(d.values())) for d in label_aps.values()]))

@@ -321,10 +321,15 @@ def load_gt(
 
 
 def load_results(
-    results: PredBoxes | Mapping[str, Any] | str | os.PathLike[str], gt: GroundTruth, name: str | None = None
+    results: PredBoxes | Mapping[str, Any] | str | os.PathLike[str],
+    gt: GroundTruth,
+    name: str | None = None,
+    trajectories: bool = True,
 ) -> PredBoxes:
     """Read and validate ``results.json`` (a path or the loaded dict) against the samples of ``gt``;
-    messages name ``name`` (default: the path, or "results").
+    messages name ``name`` (default: the path, or "results"). ``trajectories=False`` neither reads
+    nor checks the boxes' ``trajs`` / ``traj_scores`` (the slowest fields to read: 12 x 2 x K
+    numbers a box), for a caller that scores no forecast.
 
     Boxes keep the file's order (samples in the order of ``results``, boxes in list order): the
     devkit breaks score ties by that order.
@@ -367,7 +372,7 @@ def load_results(
     ego_by_file = gt.ego_translation[remap] if len(tokens) else np.zeros((0, 3))
     common = _common(bx, ego_by_file)
     score = bx.scalars("detection_score")
-    optional = prediction_fields(bx, score)
+    optional = prediction_fields(bx, score, trajectories)
     common["sample"] = remap[bx.sample] if len(bx.sample) else bx.sample
     return PredBoxes(**common, score=score, **optional)
 

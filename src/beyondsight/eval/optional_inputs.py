@@ -134,11 +134,13 @@ def load_plans(plans: Any, sample_tokens: Sequence[str]) -> NDArrayFloat:
     return out
 
 
-def prediction_fields(bx: BoxFields, detection_score: NDArrayFloat) -> dict[str, Any]:
+def prediction_fields(
+    bx: BoxFields, detection_score: NDArrayFloat, trajectories: bool = True
+) -> dict[str, Any]:
     """The optional per-box fields of results.json, in file order: ``tracking_id`` (P,) str or None
     (an integer id ``3`` becomes ``"3"``), ``tracking_score`` (P,) (``detection_score`` where
     absent), ``observability_score`` (P,) (NaN where absent), ``trajs`` (P,) of (K, 12, 2) arrays or
-    None, ``traj_scores`` (P,) of (K,) arrays or None."""
+    None, ``traj_scores`` (P,) of (K,) arrays or None (all None without ``trajectories``)."""
     n = len(bx.boxes)
     tracking_id = np.full(n, None, dtype=object)
     tracking_score = detection_score.copy()
@@ -159,7 +161,10 @@ def prediction_fields(bx: BoxFields, detection_score: NDArrayFloat) -> dict[str,
             if not is_json_real(x) or not math.isfinite(x):
                 raise bx.fail(i, "observability_score", f"must be a finite number, got {x!r}")
             observability[i] = float(x)
-    trajs, traj_scores = _trajectories(bx)
+    if trajectories:
+        trajs, traj_scores = _trajectories(bx)
+    else:
+        trajs, traj_scores = np.full(n, None, dtype=object), np.full(n, None, dtype=object)
     return {
         "tracking_id": tracking_id,
         "tracking_score": tracking_score,

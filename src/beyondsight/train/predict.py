@@ -10,6 +10,7 @@ names follow the predicted speed as the nuScenes baselines do.
 from __future__ import annotations
 
 import dataclasses
+import gc
 import json
 import os
 from pathlib import Path
@@ -20,62 +21,113 @@ import torch
 from ..core.classes import DETECTION_NAMES, TRACKING_NAMES
 from ..core.constants import HIDDEN_SCORES, MAX_BOXES_PER_SAMPLE
 from ..core.errors import BeyondSightError
+from ..core.gc_pause import freezing
 from ..core.geometry import yaw_to_quaternion
 from ..core.io import write_text_atomic
 from .dataset import Frame, SceneDataset
 from .loop import ABLATIONS, camera_input_size, collate, lidar_sweeps, load_model, resolve_device
 
+_VEHICLES = ("car", "truck", "bus", "trailer", "construction_vehicle")
+#: per class: (speed above which it moves, attribute when moving, attribute otherwise); the
+#: nuScenes baselines' rule. Traffic cone and barrier have no attribute ("").
+_ATTRIBUTE_RULE: dict[str, tuple[float, str, str]] = (
+    {c: (0.5, "vehicle.moving", "vehicle.parked") for c in _VEHICLES}
+    | {"pedestrian": (0.3, "pedestrian.moving", "pedestrian.standing")}
+    | {c: (0.5, "cycle.with_rider", "cycle.without_rider") for c in ("bicycle", "motorcycle")}
+)
 
-def _attribute(name: str, speed: float) -> str:
-    if name in ("car", "truck", "bus", "trailer", "construction_vehicle"):
-        return "vehicle.moving" if speed > 0.5 else "vehicle.parked"
-    if name == "pedestrian":
-        return "pedestrian.moving" if speed > 0.3 else "pedestrian.standing"
-    if name in ("bicycle", "motorcycle"):
-        return "cycle.with_rider" if speed > 0.5 else "cycle.without_rider"
-    return ""
+
+#: per class index: the speed threshold, and the attribute at or below it / above it
+_ATTRIBUTE_THRESHOLD = np.array([_ATTRIBUTE_RULE.get(c, (np.inf, "", ""))[0] for c in DETECTION_NAMES])
+_ATTRIBUTE_NAMES = np.array(
+    [[_ATTRIBUTE_RULE.get(c, (0.0, "", ""))[k] for k in (2, 1)] for c in DETECTION_NAMES]
+)
+
+
+def _attributes(labels: np.ndarray, speed: np.ndarray) -> list[str]:
+    """The attribute name of each box from its class index and predicted speed (m/s)."""
+    moving = (speed > _ATTRIBUTE_THRESHOLD[labels]).astype(np.int64)
+    return _ATTRIBUTE_NAMES[labels, moving].tolist()
 
 
 def _to_global(frame: Frame, det: dict, with_observability: bool = True) -> list[dict]:
-    ego_t = frame.ego_translation
+    """One sample's decoded boxes as results.json records in the global frame. The arithmetic is
+    done on whole arrays and converted with one ``tolist`` per field: a sample has up to
+    `MAX_BOXES_PER_SAMPLE` boxes, each with a (K, 12, 2) forecast."""
+    ego_t = np.asarray(frame.ego_translation, dtype=np.float64)
     eyaw = 2.0 * np.arctan2(frame.ego_rotation[3], frame.ego_rotation[0])
     c, s = np.cos(eyaw), np.sin(eyaw)
     boxes = det["boxes"].numpy().astype(np.float64)
-    scores = det["scores"].numpy()
-    labels = det["labels"].numpy()
-    tracks = det["track_ids"].numpy()
-    obs = det["observability"].numpy()
-    trajs = det["trajs"].numpy().astype(np.float64) if "trajs" in det else None
-    traj_scores = det["traj_scores"].numpy() if "traj_scores" in det else None
+    labels = det["labels"].numpy().astype(np.int64)
+    tracks = det["track_ids"].numpy().tolist()
+    x, y, z, vx, vy = boxes[:, 0], boxes[:, 1], boxes[:, 2], boxes[:, 7], boxes[:, 8]
+    translation = np.stack([ego_t[0] + c * x - s * y, ego_t[1] + s * x + c * y, ego_t[2] + z], -1).tolist()
+    size = np.maximum(boxes[:, 3:6], 1e-3).tolist()
+    rotation = yaw_to_quaternion(boxes[:, 6] + eyaw).tolist()
+    velocity = np.stack([c * vx - s * vy, s * vx + c * vy], -1).tolist()
+    names = [DETECTION_NAMES[k] for k in labels.tolist()]
+    attributes = _attributes(labels, np.hypot(vx, vy))
+    scores = det["scores"].numpy().tolist()
+    obs = det["observability"].numpy().tolist()
+    trajs = traj_scores = None
+    if "trajs" in det:
+        t = det["trajs"].numpy().astype(np.float64)
+        tx = ego_t[0] + c * t[..., 0] - s * t[..., 1]
+        ty = ego_t[1] + s * t[..., 0] + c * t[..., 1]
+        trajs = np.stack([tx, ty], -1).round(4).tolist()
+        traj_scores = det["traj_scores"].numpy().tolist()
     out = []
-    for i in range(len(boxes)):
-        x, y, z, w, length, h, yaw, vx, vy = boxes[i]
-        gx, gy = ego_t[0] + c * x - s * y, ego_t[1] + s * x + c * y
-        gvx, gvy = c * vx - s * vy, s * vx + c * vy
-        name = DETECTION_NAMES[int(labels[i])]
+    for i, name in enumerate(names):
         rec = {
             "sample_token": frame.sample_token,
-            "translation": [float(gx), float(gy), float(ego_t[2] + z)],
-            "size": [float(max(w, 1e-3)), float(max(length, 1e-3)), float(max(h, 1e-3))],
-            "rotation": yaw_to_quaternion(yaw + eyaw).tolist(),
-            "velocity": [float(gvx), float(gvy)],
+            "translation": translation[i],
+            "size": size[i],
+            "rotation": rotation[i],
+            "velocity": velocity[i],
             "detection_name": name,
-            "detection_score": float(scores[i]),
-            "attribute_name": _attribute(name, float(np.hypot(vx, vy))),
+            "detection_score": scores[i],
+            "attribute_name": attributes[i],
         }
         if with_observability:  # only a model with an observability head has a claim to report
-            rec["observability_score"] = float(obs[i])
+            rec["observability_score"] = obs[i]
         if tracks[i] >= 0:
-            rec["tracking_id"] = f"{frame.scene}-{int(tracks[i])}"
+            rec["tracking_id"] = f"{frame.scene}-{tracks[i]}"
             if name in TRACKING_NAMES:
                 rec["tracking_name"] = name
         if trajs is not None:
-            tx = ego_t[0] + c * trajs[i, ..., 0] - s * trajs[i, ..., 1]
-            ty = ego_t[1] + s * trajs[i, ..., 0] + c * trajs[i, ..., 1]
-            rec["trajs"] = np.stack([tx, ty], -1).round(4).tolist()
-            rec["traj_scores"] = [float(v) for v in traj_scores[i]]
+            rec["trajs"] = trajs[i]
+            rec["traj_scores"] = traj_scores[i]
         out.append(rec)
     return out
+
+
+def _stream_scenes(model, ds: SceneDataset, batch_size: int, device: torch.device, results: dict,
+                   plans: dict, bar) -> None:  # fmt: skip
+    """Walk the scenes of ``ds`` in time order, ``batch_size`` at a time with their temporal state,
+    adding each sample's records to ``results`` (and its plan to ``plans``). The records built so
+    far are frozen out of the cycle collector after each step (`core.gc_pause`)."""
+    order = list(range(len(ds.scenes)))
+    for start in range(0, len(order), batch_size):
+        group = order[start : start + batch_size]
+        state = None
+        n = max(ds.scene_lengths()[g] for g in group)
+        lengths = [ds.scene_lengths()[g] for g in group]
+        for k in range(n):
+            # a stream whose scene has ended repeats its last frame (outputs ignored) to keep B fixed
+            frames = [ds.frame(g, min(k, m - 1)) for g, m in zip(group, lengths, strict=True)]
+            if state is None:
+                for f in frames:
+                    f.scene_start = True
+            batch = collate(frames, device)
+            outputs, state = model(batch, state, stage=2)
+            for f, det, m in zip(frames, model.decode(outputs), lengths, strict=True):
+                if k >= m:
+                    continue
+                results[f.sample_token] = _to_global(f, det, model.cfg.observability_head)
+                if "plan" in det:
+                    plans[f.sample_token] = det["plan"].numpy().astype(np.float64).round(4).tolist()
+                bar.update()
+            gc.freeze()
 
 
 @torch.no_grad()
@@ -130,28 +182,9 @@ def predict(
                       image_size=camera_input_size(model.cfg), lidar_sweeps=lidar_sweeps(model.cfg))  # fmt: skip
     results: dict[str, list[dict]] = {}
     plans: dict[str, list[list[float]]] = {}
-    order = list(range(len(ds.scenes)))
     bar = progress_bar(len(ds), "predict", "frame", progress)
-    for start in range(0, len(order), batch_size):
-        group = order[start : start + batch_size]
-        state = None
-        n = max(ds.scene_lengths()[g] for g in group)
-        lengths = [ds.scene_lengths()[g] for g in group]
-        for k in range(n):
-            # a stream whose scene has ended repeats its last frame (outputs ignored) to keep B fixed
-            frames = [ds.frame(g, min(k, m - 1)) for g, m in zip(group, lengths, strict=True)]
-            if state is None:
-                for f in frames:
-                    f.scene_start = True
-            batch = collate(frames, device)
-            outputs, state = model(batch, state, stage=2)
-            for f, det, m in zip(frames, model.decode(outputs), lengths, strict=True):
-                if k >= m:
-                    continue
-                results[f.sample_token] = _to_global(f, det, model.cfg.observability_head)
-                if "plan" in det:
-                    plans[f.sample_token] = det["plan"].numpy().astype(np.float64).round(4).tolist()
-                bar.update()
+    with freezing():
+        _stream_scenes(model, ds, batch_size, device, results, plans, bar)
     bar.close()
     return {
         "meta": {"use_lidar": camera_input_size(model.cfg) is None, "use_camera": camera_input_size(model.cfg) is not None, "use_radar": False, "use_map": False,
