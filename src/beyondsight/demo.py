@@ -74,7 +74,7 @@ def _score_job(args: tuple) -> tuple[dict, dict, dict[str, float]]:
     persistence bounds and the seconds each step took. Runs in a worker process: every step is
     single-threaded (`predict` sets one torch thread; the devkit's tracking accumulation is pure
     Python), so models are scored side by side."""
-    from .core.io import write_text_atomic
+    from .core.io import read_json, write_text_atomic
     from .eval.evaluate import evaluate
     from .eval.persistence_bound import persistence_bounds
     from .train.predict import predict, write_results
@@ -100,7 +100,7 @@ def _score_job(args: tuple) -> tuple[dict, dict, dict[str, float]]:
     if cached is not None:
         print(f"[demo] evaluate {name}: unchanged since the last run, reusing metrics.json", flush=True)
         return cached[0], cached[1], timings
-    results = json.loads(res_path.read_text())
+    results = read_json(res_path, "results")  # `core.gc_pause`: a 0.4-0.7 GB file
 
     def announce(steps):
         for step in steps:
@@ -158,7 +158,7 @@ def _bootstrap(work: Path, names: list[str], gt: dict, tol: dict, inputs_key: st
         old = json.loads(out_path.read_text())
         if old.get("key") == key:
             return old
-    boot = scene_bootstrap(gt, {n: json.loads(q.read_text()) for n, q in zip(names, paths, strict=True)}, tol,
+    boot = scene_bootstrap(gt, dict(zip(names, paths, strict=True)), tol,
                            n=cfg.bootstrap_draws, seed=cfg.seed, progress=True,
                            workers=max(1, min(cfg.parallel, os.cpu_count() or 1)))  # fmt: skip
     out = {"key": key} | boot.to_json(pairs=[(names[0], b) for b in names[1:]])

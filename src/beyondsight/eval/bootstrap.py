@@ -194,24 +194,32 @@ class _Inputs:
 
 
 def _load(
-    gt: Mapping[str, Any], results: Mapping[str, Mapping[str, Any]], coefficients: Any, ignore_rule: str
+    gt: Mapping[str, Any],
+    results: Mapping[str, Mapping[str, Any] | str | os.PathLike[str]],
+    coefficients: Any,
+    ignore_rule: str,
 ) -> _Inputs:
     """The ground truth and every model's inputs, read and checked once (as `evaluate` reads them,
-    less the forecasts, which no figure here uses), and matched once."""
-    plans = any("plans" in r for r in results.values())
-    g = load_gt(gt, need=("timeline", "ego_futures") if plans else ())
+    less the forecasts, which no figure here uses), and matched once. A results file given as a
+    path is read only while its model is loaded: six parsed files of 300 boxes a sample would not
+    fit in memory together, their arrays do."""
+    g = load_gt(gt)
     n = len(g.sample_tokens)
     specs = subset_specs(g, gt_tolerance(g.boxes, coefficients), ("nuscenes", "obs", "unobs"), ignore_rule)
     models = {}
-    for name, r in results.items():
+    for name, source in results.items():
+        r = read_json_object(source, os.fspath(source) if not isinstance(source, Mapping) else name)
         preds = load_results(r, g, name, trajectories=False)
         l2 = coll = None
         if "plans" in r:
+            if g.ego_futures is None:
+                g = load_gt(gt, need=("timeline", "ego_futures"))
             idx = np.flatnonzero(complete_samples(g))
             l2, coll = np.full((n, PLAN_STEPS), np.nan), np.full((n, PLAN_STEPS), np.nan)
             l2[idx], _, coll[idx] = plan_errors(g, load_plans(r["plans"], g.sample_tokens), idx)
         matches = match_subsets(g, preds, specs, ignore_rule)
         models[name] = _Model(matches, _SampleIndex(preds.sample, n), l2, coll)
+        del r, preds
     return _Inputs(g.sample_tokens, _SampleIndex(g.boxes.sample, n), models, ignore_rule)
 
 
@@ -247,11 +255,7 @@ def scene_bootstrap(
     if n < 2:
         raise EvalInputError(f"bootstrap: n = {n}; at least 2 draws are needed for a spread")
     g_raw = read_json_object(gt, os.fspath(gt) if not isinstance(gt, Mapping) else "gt")
-    res = {
-        name: read_json_object(r, os.fspath(r) if not isinstance(r, Mapping) else name)
-        for name, r in results.items()
-    }
-    inputs = _load(g_raw, res, normalize_tolerance(tolerance), ignore_rule)
+    inputs = _load(g_raw, results, normalize_tolerance(tolerance), ignore_rule)
     scene_of = np.asarray([g_raw["samples"][t].get("scene") for t in inputs.sample_tokens], dtype=object)
     if any(sc is None for sc in scene_of):
         raise EvalInputError("gt: field 'scene': every sample needs its scene for a scene bootstrap")
