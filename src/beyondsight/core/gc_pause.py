@@ -5,9 +5,9 @@ cyclic collector visits every tracked container in each full collection, and run
 the long-lived containers grow by a quarter, so building or reading such a structure keeps
 re-scanning what was built before it. None of it can form a cycle (JSON data, records of floats),
 and reference counting frees it as usual; scanning it only costs time. Measured on a 2-core AMD
-EPYC (benchmarks/README.md, "Scoring cost"): ``json.load`` of a 372 MB results file 43 s -> 23 s,
-and the conversion of a sample of 300 boxes to records 96 -> 16 ms once the samples before it
-are frozen.
+EPYC under load (benchmarks/README.md, "Scoring cost"): reading a 372 MB results file 40.5 s ->
+25.3 s, and the conversion of a sample of 300 boxes to records 46.0 -> 15.8 ms once the samples
+before it are frozen.
 """
 
 from __future__ import annotations
