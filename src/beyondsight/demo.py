@@ -299,10 +299,12 @@ def decode_label(rule: dict) -> str:
     """One line naming `predict`'s decode rules ``rule`` (`DemoConfig.decode_of`): the
     ``--hidden-score`` value, then ``per-class-decode`` and ``num-decode=N`` where set (so a work
     dir from before those rules keeps its predictions)."""
-    parts = [rule["hidden_score"]] + ["per-class-decode"] * bool(rule.get("per_class_decode"))
-    return " ".join(
-        parts + ([f"num-decode={rule['num_decode']}"] if rule.get("num_decode") is not None else [])
-    )
+    parts = [rule["hidden_score"]]
+    if rule.get("per_class_decode"):
+        parts.append("per-class-decode")
+    if rule.get("num_decode") is not None:
+        parts.append(f"num-decode={rule['num_decode']}")
+    return " ".join(parts)
 
 
 #: beside the demo's data: `DemoConfig.data_key` of the configuration that simulated it

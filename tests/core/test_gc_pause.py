@@ -28,7 +28,7 @@ def test_the_collector_is_off_inside_and_back_as_it_was_after_even_on_error() ->
 
 def test_what_a_block_froze_returns_to_the_collector() -> None:
     kept = [[i] for i in range(1000)]
-    with freezing():
-        gc.freeze()
+    with freezing() as freeze:
+        freeze()
         assert gc.get_freeze_count() >= len(kept)
     assert gc.get_freeze_count() == 0

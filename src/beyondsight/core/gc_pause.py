@@ -13,7 +13,7 @@ before it are frozen.
 from __future__ import annotations
 
 import gc
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
 
@@ -31,11 +31,11 @@ def no_cycle_collection() -> Iterator[None]:
 
 
 @contextmanager
-def freezing() -> Iterator[None]:
-    """A block that grows a long-lived structure piece by piece calls ``gc.freeze()`` after each
-    piece, so later collections skip what is already built; afterwards everything frozen returns
-    to the collector (``gc.unfreeze``), as the oldest generation."""
+def freezing() -> Iterator[Callable[[], None]]:
+    """For a block that grows a long-lived structure piece by piece: yields ``gc.freeze``, to call
+    after each piece, so later collections skip what is already built; afterwards everything
+    frozen returns to the collector (``gc.unfreeze``), as the oldest generation."""
     try:
-        yield
+        yield gc.freeze
     finally:
         gc.unfreeze()

@@ -34,7 +34,7 @@ import numpy as np
 from beyondsight.core.constants import DEFAULT_IGNORE_RULE
 from beyondsight.core.types import NDArrayFloat, NDArrayInt
 from beyondsight.eval.detection import SubsetMatches, check_ignore_rule, match_subsets, subset_specs
-from beyondsight.eval.inputs import EvalInputError, load_gt, load_results
+from beyondsight.eval.inputs import EvalInputError, load_gt, load_results, with_parts
 from beyondsight.eval.json_fields import read_json_object
 from beyondsight.eval.optional_inputs import PLAN_STEPS, load_plans
 from beyondsight.eval.planning import by_horizon, complete_samples, plan_errors
@@ -213,7 +213,7 @@ def _load(
         l2 = coll = None
         if "plans" in r:
             if g.ego_futures is None:
-                g = load_gt(gt, need=("timeline", "ego_futures"))
+                g = with_parts(g, gt, ("timeline", "ego_futures"))
             idx = np.flatnonzero(complete_samples(g))
             l2, coll = np.full((n, PLAN_STEPS), np.nan), np.full((n, PLAN_STEPS), np.nan)
             l2[idx], _, coll[idx] = plan_errors(g, load_plans(r["plans"], g.sample_tokens), idx)

@@ -207,6 +207,22 @@ class _Filtered:
     rank: npt.NDArray[np.int64]
 
 
+def devkit_order(score: NDArrayFloat) -> npt.NDArray[np.int64]:
+    """The devkit's processing order of predictions with ``score`` (in file order):
+    ``sorted((score, idx))[::-1]``, ties broken by the later prediction first; one global rank is
+    consistent within every class."""
+    return np.lexsort((np.arange(len(score)), score))[::-1]
+
+
+def _kept(
+    match: npt.NDArray[np.int32], ignored: NDArrayBool, offset: int, ranked: npt.NDArray[np.int64]
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int32]]:
+    """Of the filtered predictions ``ranked`` (in score order), those the slot starting at
+    ``offset`` does not ignore, and the box each matched there (-1: a false positive)."""
+    idx = ranked[~ignored[offset + ranked]]
+    return idx, match[offset + idx]
+
+
 def _filter(gt: GroundTruth, preds: PredBoxes) -> _Filtered:
     b = gt.boxes
     n_samples = len(gt.sample_tokens)
@@ -215,8 +231,7 @@ def _filter(gt: GroundTruth, preds: PredBoxes) -> _Filtered:
     g_cls = b.detection_class[gi]
     p_cls = preds.detection_class[pi]
     p_score = preds.score[pi]
-    # devkit order: sorted((score, idx))[::-1]; one global rank is consistent within every class
-    order = np.lexsort((np.arange(len(pi)), p_score))[::-1]
+    order = devkit_order(p_score)
     rank = np.empty(len(pi), dtype=np.int64)
     rank[order] = np.arange(len(pi), dtype=np.int64)
     return _Filtered(
@@ -361,9 +376,7 @@ def _subset_metrics(
         label_aps[cname] = {}
         md_tp = MetricData.no_predictions()
         for k, th in enumerate(ths):
-            slot = si * len(ths) + k
-            keep = ~ignored[slot * n_p + oc]
-            m, idx = match[slot * n_p + oc][keep], oc[keep]
+            idx, m = _kept(match, ignored, (si * len(ths) + k) * n_p, oc)
             is_tp = m >= 0
             errs = None
             if k == k_tp:
@@ -373,7 +386,7 @@ def _subset_metrics(
                     "num_gt": npos,
                     "num_tp": int(is_tp.sum()),
                     "num_fp": int((~is_tp).sum()),
-                    "num_ignored": int((~keep).sum()),
+                    "num_ignored": len(oc) - len(idx),
                 }
             md = accumulate(is_tp, f.p_score[idx], npos, errs)
             label_aps[cname][th] = calc_ap(md)
@@ -394,7 +407,8 @@ class SubsetMatches:
     are computed from. ``match`` / ``ignored`` are (slots * P,) over the filtered predictions
     ``filtered.pi``, slot ``si * len(DIST_THRESHOLDS) + k`` for subset ``si`` and threshold ``k``:
     the matched box (index into ``filtered.gi``) or -1, and whether the ignore set dropped it;
-    ``target`` is each subset's G over ``filtered.gi``.
+    ``target`` is each subset's G over ``filtered.gi``; ``box_position`` / ``pred_position`` give
+    every GT box / prediction its index among the filtered ones (-1: filtered out).
 
     A prediction's outcome depends only on its own sample (matching is within class x sample, in
     score order, and a sample's predictions keep their relative order in any split that holds the
@@ -404,8 +418,8 @@ class SubsetMatches:
     target: dict[str, NDArrayBool]
     match: npt.NDArray[np.int32]
     ignored: NDArrayBool
-    n_boxes: int
-    n_preds: int
+    box_position: npt.NDArray[np.int64]
+    pred_position: npt.NDArray[np.int64]
 
     def split_mean_aps(
         self, box_rows: npt.NDArray[np.int64], pred_rows: npt.NDArray[np.int64]
@@ -415,11 +429,9 @@ class SubsetMatches:
         for a sample that occurs more than once, predictions in the new split's file order). Equal
         bit for bit to `evaluate_subsets` on that split: only the score order is new."""
         f, ths, n_p = self.filtered, DIST_THRESHOLDS, len(self.filtered.pi)
-        box_pos, pred_pos = np.full(self.n_boxes, -1), np.full(self.n_preds, -1)
-        box_pos[f.gi], pred_pos[f.pi] = np.arange(len(f.gi)), np.arange(n_p)
-        gpos, ppos = box_pos[box_rows], pred_pos[pred_rows]
+        gpos, ppos = self.box_position[box_rows], self.pred_position[pred_rows]
         gpos, ppos = gpos[gpos >= 0], ppos[ppos >= 0]
-        ranked = ppos[np.lexsort((np.arange(len(ppos)), f.p_score[ppos]))[::-1]]  # devkit order (`_filter`)
+        ranked = ppos[devkit_order(f.p_score[ppos])]
         ranked_cls = f.p_cls[ranked]
         by_class = [ranked[ranked_cls == c] for c in range(len(DETECTION_NAMES))]
         out = []
@@ -429,10 +441,8 @@ class SubsetMatches:
             for c, cname in enumerate(DETECTION_NAMES):
                 label_aps[cname] = {}
                 for k, th in enumerate(ths):
-                    slot = (si * len(ths) + k) * n_p
-                    idx = by_class[c][~self.ignored[slot + by_class[c]]]
-                    is_tp = self.match[slot + idx] >= 0
-                    label_aps[cname][th] = calc_ap(accumulate(is_tp, f.p_score[idx], int(npos[c]), None))
+                    idx, m = _kept(self.match, self.ignored, (si * len(ths) + k) * n_p, by_class[c])
+                    label_aps[cname][th] = calc_ap(accumulate(m >= 0, f.p_score[idx], int(npos[c]), None))
             out.append(mean_ap(label_aps))
         return out
 
@@ -474,7 +484,9 @@ def match_subsets(
     sm = _SlotMatcher(f, pair_pred, pair_gt, pair_dist, len(specs) * len(DIST_THRESHOLDS))
     match = _match_targets(sm, target, tol, paper)
     ignored = _match_ignores(sm, match, ignore, tol, paper)
-    return SubsetMatches(f, target, match, ignored, len(b), len(preds.score))
+    box_position, pred_position = np.full(len(b), -1), np.full(len(preds.score), -1)
+    box_position[gi], pred_position[f.pi] = np.arange(len(gi)), np.arange(len(f.pi))
+    return SubsetMatches(f, target, match, ignored, box_position, pred_position)
 
 
 def evaluate_subsets(

@@ -317,7 +317,7 @@ def load_gt(
         bike = BikeRacks(rk.sample, rk.vectors("translation", 3), rk.vectors("size", 3), rk_rot)
     else:
         bike = BikeRacks(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 4)))
-    return _with_parts(GroundTruth(tokens, ego, boxes, bike), data, need)
+    return with_parts(GroundTruth(tokens, ego, boxes, bike), data, need)
 
 
 def load_results(
@@ -396,7 +396,8 @@ class EvalInputs:
     results_meta: Any
 
 
-def _with_parts(gt: GroundTruth, data: Mapping[str, Any], need: Collection[str]) -> GroundTruth:
+def with_parts(gt: GroundTruth, data: Mapping[str, Any], need: Collection[str]) -> GroundTruth:
+    """``gt`` with the parts ``need`` of `GT_PARTS` read from its raw ``data`` (the boxes are not read again)."""
     samples = data["samples"]
     tokens = gt.sample_tokens
     parts: dict[str, Any] = {}
@@ -441,8 +442,8 @@ def load_inputs(
     if "motion" in steps or ("planning" in steps and subset == "high-occlusion"):
         need.add("futures")
     plans = None
-    g = _with_parts(g, gt_raw, need)
+    g = with_parts(g, gt_raw, need)
     if "planning" in steps:
         plans = load_plans(res_raw["plans"], g.sample_tokens)
-        g = _with_parts(g, gt_raw, ("ego_futures",))
+        g = with_parts(g, gt_raw, ("ego_futures",))
     return EvalInputs(g, p, plans, tuple(steps), skipped, gt_raw.get("meta", {}), res_raw.get("meta", {}))

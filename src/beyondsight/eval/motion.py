@@ -49,7 +49,13 @@ import numpy as np
 from beyondsight.core.classes import CLASS_RANGE, DETECTION_NAMES
 from beyondsight.core.types import NDArrayBool, NDArrayFloat, NDArrayInt
 from beyondsight.eval.ap import MIN_RECALL, accumulate, calc_tp
-from beyondsight.eval.detection import DEFAULT_IGNORE_RULE, SubsetSpec, check_ignore_rule, subset_specs
+from beyondsight.eval.detection import (
+    DEFAULT_IGNORE_RULE,
+    SubsetSpec,
+    check_ignore_rule,
+    devkit_order,
+    subset_specs,
+)
 from beyondsight.eval.filters import SCORE_THRESHOLD
 from beyondsight.eval.inputs import TRAJ_STEPS, BoxArrays, BoxFutures, GroundTruth, PredBoxes
 from beyondsight.eval.matching import candidate_pairs, greedy_match
@@ -215,7 +221,7 @@ def evaluate_motion(
     pi = cand[with_traj]
     trajs = [t for t, ok in zip(trajs_all, with_traj, strict=True) if ok]
     score = preds.score[pi]
-    order = np.lexsort((np.arange(len(pi)), score))[::-1]
+    order = devkit_order(score)
     rank = np.empty(len(pi), dtype=np.int64)
     rank[order] = np.arange(len(pi))
     p_group = p_cls[pi] * n_samples + preds.sample[pi]

@@ -10,9 +10,9 @@ names follow the predicted speed as the nuScenes baselines do.
 from __future__ import annotations
 
 import dataclasses
-import gc
 import json
 import os
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -37,10 +37,11 @@ _ATTRIBUTE_RULE: dict[str, tuple[float, str, str]] = (
 )
 
 
+_NO_ATTRIBUTE = (np.inf, "", "")  # traffic cone, barrier
 #: per class index: the speed threshold, and the attribute at or below it / above it
-_ATTRIBUTE_THRESHOLD = np.array([_ATTRIBUTE_RULE.get(c, (np.inf, "", ""))[0] for c in DETECTION_NAMES])
+_ATTRIBUTE_THRESHOLD = np.array([_ATTRIBUTE_RULE.get(c, _NO_ATTRIBUTE)[0] for c in DETECTION_NAMES])
 _ATTRIBUTE_NAMES = np.array(
-    [[_ATTRIBUTE_RULE.get(c, (0.0, "", ""))[k] for k in (2, 1)] for c in DETECTION_NAMES]
+    [[_ATTRIBUTE_RULE.get(c, _NO_ATTRIBUTE)[k] for k in (2, 1)] for c in DETECTION_NAMES]
 )
 
 
@@ -101,33 +102,23 @@ def _to_global(frame: Frame, det: dict, with_observability: bool = True) -> list
     return out
 
 
-def _stream_scenes(model, ds: SceneDataset, batch_size: int, device: torch.device, results: dict,
-                   plans: dict, bar) -> None:  # fmt: skip
-    """Walk the scenes of ``ds`` in time order, ``batch_size`` at a time with their temporal state,
-    adding each sample's records to ``results`` (and its plan to ``plans``). The records built so
-    far are frozen out of the cycle collector after each step (`core.gc_pause`)."""
+def _stream_scenes(model, ds: SceneDataset, batch_size: int, device: torch.device) -> Iterator[list]:
+    """Walk the scenes of ``ds`` in time order, ``batch_size`` at a time with their temporal state;
+    per step, yield ``(frame, decoded boxes)`` of every stream whose scene has not ended."""
     order = list(range(len(ds.scenes)))
     for start in range(0, len(order), batch_size):
         group = order[start : start + batch_size]
         state = None
-        n = max(ds.scene_lengths()[g] for g in group)
         lengths = [ds.scene_lengths()[g] for g in group]
-        for k in range(n):
+        for k in range(max(lengths)):
             # a stream whose scene has ended repeats its last frame (outputs ignored) to keep B fixed
             frames = [ds.frame(g, min(k, m - 1)) for g, m in zip(group, lengths, strict=True)]
             if state is None:
                 for f in frames:
                     f.scene_start = True
-            batch = collate(frames, device)
-            outputs, state = model(batch, state, stage=2)
-            for f, det, m in zip(frames, model.decode(outputs), lengths, strict=True):
-                if k >= m:
-                    continue
-                results[f.sample_token] = _to_global(f, det, model.cfg.observability_head)
-                if "plan" in det:
-                    plans[f.sample_token] = det["plan"].numpy().astype(np.float64).round(4).tolist()
-                bar.update()
-            gc.freeze()
+            outputs, state = model(collate(frames, device), state, stage=2)
+            dets = model.decode(outputs)
+            yield [(f, det) for f, det, m in zip(frames, dets, lengths, strict=True) if k < m]
 
 
 @torch.no_grad()
@@ -183,8 +174,14 @@ def predict(
     results: dict[str, list[dict]] = {}
     plans: dict[str, list[list[float]]] = {}
     bar = progress_bar(len(ds), "predict", "frame", progress)
-    with freezing():
-        _stream_scenes(model, ds, batch_size, device, results, plans, bar)
+    with freezing() as freeze:
+        for step in _stream_scenes(model, ds, batch_size, device):
+            for f, det in step:
+                results[f.sample_token] = _to_global(f, det, model.cfg.observability_head)
+                if "plan" in det:
+                    plans[f.sample_token] = det["plan"].numpy().astype(np.float64).round(4).tolist()
+                bar.update()
+            freeze()  # the records so far are not scanned again (`core.gc_pause`)
     bar.close()
     return {
         "meta": {"use_lidar": camera_input_size(model.cfg) is None, "use_camera": camera_input_size(model.cfg) is not None, "use_radar": False, "use_map": False,
