@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import gc
+
 import numpy as np
 import pytest
 from test_writer import INSTANCES, SCENES, make_tables, write_tiny
@@ -29,6 +31,7 @@ def test_load_is_silent_and_gives_a_devkit_object(tmp_path, capsys):
     write_tiny(tmp_path)
     nusc = load_nuscenes(tmp_path, "v1.0-tiny")
     assert capsys.readouterr().out == ""
+    assert gc.isenabled()
     assert len(nusc.scene) == 2
     load_nuscenes(tmp_path, "v1.0-tiny", verbose=True)
     assert "Loading NuScenes tables" in capsys.readouterr().out
@@ -56,6 +59,7 @@ def test_missing_table_and_malformed_json_name_the_file(tmp_path):
     with pytest.raises(VersionError, match=r"malformed JSON in .*sample\.json") as info:
         load_nuscenes(tmp_path, "v1.0-tiny")
     assert "\n" not in str(info.value)
+    assert gc.isenabled()  # the cycle collector paused for the devkit's loading is back on failure too
 
 
 def test_missing_map_file_is_a_version_error(tmp_path):

@@ -7,7 +7,9 @@ re-scanning what was built before it. None of it can form a cycle (JSON data, re
 and reference counting frees it as usual; scanning it only costs time. Measured on a 2-core AMD
 EPYC under load (benchmarks/README.md, "Scoring cost"): reading a 372 MB results file 40.5 s ->
 25.3 s, and the conversion of a sample of 300 boxes to records 46.0 -> 15.8 ms once the samples
-before it are frozen.
+before it are frozen. The devkit's loading of the `--preset large` tables (344,000 annotations,
+`nuscenes.reader.load_nuscenes`) took 56.0-57.5 s with it and 42.8-44.1 s without, under the same
+load (two runs each, alternated).
 """
 
 from __future__ import annotations

@@ -26,6 +26,7 @@ from nuscenes.nuscenes import NuScenes
 from nuscenes.utils.splits import create_splits_scenes
 
 from ..core.classes import category_to_detection_name
+from ..core.gc_pause import no_cycle_collection
 from ..core.geometry import quaternion_to_yaw
 from ..core.tracks import Track
 from .schema import DEVKIT_ADDED_FIELDS, REQUIRED_FIELDS, TABLE_NAMES, VersionError
@@ -94,7 +95,8 @@ def load_nuscenes(
             raise VersionError(f"missing nuScenes table file {folder / f'{table}.json'}")
     sink = contextlib.nullcontext() if verbose else contextlib.redirect_stdout(io.StringIO())
     try:
-        with sink:
+        # the devkit builds millions of acyclic dicts here: the cycle collector would rescan them
+        with sink, no_cycle_collection():
             nusc = _CheckedNuScenes(version=version, dataroot=str(root), verbose=verbose)
     except VersionError:
         raise
