@@ -27,8 +27,8 @@ import torch
 from beyondsight.model.fusion import select_proposals
 from beyondsight.model.instance_bank import with_assignment
 from beyondsight.model.losses import match, select_targets
-from beyondsight.train.dataset import SceneDataset
 from beyondsight.train.loop import collate, load_model
+from beyondsight.train.predict import dataset_for
 from probe_common import probe_parser
 
 NEAR_M = 2.0
@@ -47,7 +47,7 @@ def probe(checkpoint: str, dataroot: str, version: str, split: str, scenes: int)
         raise SystemExit(f"{checkpoint}: this probe needs a model with the Posterior Fusion Decoder")
     cfg = model.cfg
     k_slots = cfg.num_temp_instances
-    ds = SceneDataset(dataroot, version, split, cfg.point_cloud_range, observability_aware=True)
+    ds = dataset_for(cfg, dataroot, version, split, observability_aware=True)
     out: dict[str, list] = defaultdict(list)
     for si in range(min(scenes, len(ds.scenes))):
         state, hidden_for = None, {}

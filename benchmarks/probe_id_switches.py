@@ -18,8 +18,8 @@ from collections import Counter
 
 import torch
 
-from beyondsight.train.dataset import SceneDataset
 from beyondsight.train.loop import load_model
+from beyondsight.train.predict import dataset_for
 from probe_common import probe_parser, stream
 
 NEAR_M = 2.0
@@ -45,7 +45,7 @@ def probe(checkpoint: str, dataroot: str, version: str, scenes: int, handover: b
     if handover is not None:
         model.cfg = dataclasses.replace(model.cfg, track_handover=handover)
     thr = model.cfg.tracking_threshold
-    ds = SceneDataset(dataroot, version, "val", model.cfg.point_cloud_range, observability_aware=True)
+    ds = dataset_for(model.cfg, dataroot, version, "val", observability_aware=True)
     why: Counter = Counter()
     last: dict[int, int] = {}
     for f, before, out, _ in stream(model, ds, scenes):

@@ -17,8 +17,8 @@ import numpy as np
 import torch
 
 from beyondsight.model.anchors import decode_boxes
-from beyondsight.train.dataset import SceneDataset
 from beyondsight.train.loop import collate, load_model
+from beyondsight.train.predict import dataset_for
 from probe_common import probe_parser
 
 RADIUS_M = 2.0
@@ -36,7 +36,7 @@ def _best(boxes: np.ndarray, conf: np.ndarray, gt: np.ndarray) -> np.ndarray:
 def probe(checkpoint: str, dataroot: str, version: str, split: str, scenes: int) -> dict[str, np.ndarray]:
     torch.set_num_threads(1)
     model, _ = load_model(checkpoint, "cpu")
-    ds = SceneDataset(dataroot, version, split, model.cfg.point_cloud_range, observability_aware=True)
+    ds = dataset_for(model.cfg, dataroot, version, split, observability_aware=True)
     out: dict[str, list[np.ndarray]] = {}
     for si in range(min(scenes, len(ds.scenes))):
         state = None

@@ -23,8 +23,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from beyondsight.train.dataset import SceneDataset
 from beyondsight.train.loop import load_model
+from beyondsight.train.predict import dataset_for
 from probe_common import probe_parser, stream
 
 
@@ -33,7 +33,7 @@ def collect(model, dataroot: str, version: str, split: str, scenes: int) -> dict
     """Per frame: the command's mode queries (6, D), the best mode, every mode's L2, the chosen mode."""
     captured: dict[str, torch.Tensor] = {}
     hook = model.motion.plan_cls.register_forward_hook(lambda m, i, o: captured.__setitem__("q", i[0]))
-    ds = SceneDataset(dataroot, version, split, model.cfg.point_cloud_range, observability_aware=True)
+    ds = dataset_for(model.cfg, dataroot, version, split, observability_aware=True)
     rows: dict[str, list] = {"query": [], "best": [], "l2": [], "chosen": [], "speed": []}
     try:
         for f, _, out, _ in stream(model, ds, scenes):

@@ -6,9 +6,10 @@ complete 3 s ego future:
 1. the predicted ego status against the true one (from the ego poses): correlation and mean
    absolute error of the forward speed, beside the true speed's spread. A head that cannot see the
    speed predicts about the training mean everywhere (correlation near 0);
-2. the plan's mean L2 over the 6 steps: the chosen mode (the submitted plan), the best of the
-   command's 6 modes (an oracle choice: what the mode regression alone allows), and a constant-velocity
-   plan from the last frame's ego displacement.
+2. the plan's mean L2 over the 6 steps: the chosen mode (the submitted plan), the mean of the
+   command's modes weighted by their rescored scores' softmax (`ModelConfig.plan_mode_average`), the
+   best of the command's 6 modes (an oracle choice: what the mode regression alone allows), and a
+   constant-velocity plan from the last frame's ego displacement.
 
 This is the measurement behind docs/experiments.md "Why L2 is 5 m":
 
@@ -18,11 +19,13 @@ This is the measurement behind docs/experiments.md "Why L2 is 5 m":
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import torch
 
-from beyondsight.train.dataset import SceneDataset
 from beyondsight.train.loop import load_model
+from beyondsight.train.predict import dataset_for
 from probe_common import probe_parser, stream
 
 
@@ -30,8 +33,12 @@ from probe_common import probe_parser, stream
 def probe(checkpoint: str, dataroot: str, version: str, split: str, scenes: int) -> dict[str, float]:
     torch.set_num_threads(1)
     model, _ = load_model(checkpoint)
-    ds = SceneDataset(dataroot, version, split, model.cfg.point_cloud_range, observability_aware=True)
-    speed_pred, speed_true, l2 = [], [], {"chosen": [], "best mode": [], "constant velocity": []}
+    ds = dataset_for(model.cfg, dataroot, version, split, observability_aware=True)
+    speed_pred, speed_true, l2 = (
+        [],
+        [],
+        {"chosen": [], "mode average": [], "best mode": [], "constant velocity": []},
+    )
     for f, _, out, _ in stream(model, ds, scenes):
         speed_pred.append(float(out.ego_status[0, 0]))
         speed_true.append(float(f.ego_status[0]))
@@ -44,6 +51,9 @@ def probe(checkpoint: str, dataroot: str, version: str, split: str, scenes: int)
             return float(torch.linalg.vector_norm(plan - future, dim=-1).mean())
 
         l2["chosen"].append(err(model.decode(out)[0]["plan"]))
+        model.cfg = replace(model.cfg, plan_mode_average=True)
+        l2["mode average"].append(err(model.decode(out)[0]["plan"]))
+        model.cfg = replace(model.cfg, plan_mode_average=False)
         l2["best mode"].append(min(err(p) for p in plans))
         v = torch.as_tensor(f.ego_status[:2], dtype=torch.float32) * 0.5  # m per 0.5 s step
         l2["constant velocity"].append(err(v * torch.arange(1, 7)[:, None]))

@@ -239,6 +239,9 @@ def _add_predict(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--per-class-decode", action="store_true",
                    help="a box per (query, class) pair rather than per query under its best class, so that "
                         "a query whose class is in doubt is output under each (decode rule, no retraining)")  # fmt: skip
+    p.add_argument("--plan-mode-average", action="store_true",
+                   help="the plan is the mean of the command's modes weighted by their collision-rescored "
+                        "scores' softmax, rather than the best mode (decode rule, no retraining)")  # fmt: skip
     p.set_defaults(func=_run_predict)
 
 
@@ -260,6 +263,7 @@ def _run_predict(args: argparse.Namespace) -> None:
         hidden_score=args.hidden_score,
         per_class_decode=args.per_class_decode,
         num_decode=args.num_decode,
+        plan_mode_average=args.plan_mode_average,
     )
     print(f"wrote {write_results(res, args.out)} ({len(res['results'])} samples)")
     if args.tracking_out:

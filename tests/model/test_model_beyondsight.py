@@ -354,3 +354,28 @@ def test_tolerance_centerness_changes_only_the_hidden_targets_centerness_loss() 
     batch.gt_unobs_state = None
     with pytest.raises(ValueError, match="gt_unobs_state"):
         tol.loss(out, batch, stage=1)
+
+
+def test_the_plan_mode_average_weights_each_mode_by_its_rescored_softmax() -> None:
+    """``plan_mode_average``: the plan is sum_m softmax(s)_m plan_m over the command's modes, s the
+    mode scores after the collision rescoring (`rescore_plans`, tested on its own; here no agent
+    takes part); a dominant mode is the plan."""
+    import dataclasses
+
+    torch.manual_seed(0)
+    model = build_model("sim-small", **TINY).eval()
+    with torch.no_grad():
+        out, _ = model(lidar_batch(1, scene_start=True), None)
+    cmd = int(out.command[0])
+    plans, logits = out.plan_reg[0, cmd], out.plan_cls[0, cmd]
+    base = dataclasses.replace(model.cfg, collision_score_threshold=2.0)  # no agent takes part
+    model.cfg = dataclasses.replace(base, plan_mode_average=False)
+    best = model.decode(out)[0]["plan"]
+    model.cfg = dataclasses.replace(base, plan_mode_average=True)
+    mean = model.decode(out)[0]["plan"]
+    torch.testing.assert_close(best, plans[logits.argmax()])
+    torch.testing.assert_close(mean, (logits.softmax(0)[:, None, None] * plans).sum(0))
+    assert not torch.allclose(mean, best)
+    out.plan_cls[0, cmd, 2] = logits.max() + 60.0  # one mode certain: the average is that mode
+    torch.testing.assert_close(model.decode(out)[0]["plan"], plans[2])
+    assert not preset("sim-small").plan_mode_average  # the default is SparseDrive's best mode

@@ -409,7 +409,10 @@ class BeyondSightModel(nn.Module):
                 if "top_traj" in res:
                     mask = res["scores"] >= cfg.collision_score_threshold
                     plan_scores = rescore_plans(plans, plan_scores, res["top_traj"], res["boxes"], mask)
-                res["plan"] = plans[plan_scores.argmax()]
+                if cfg.plan_mode_average:
+                    res["plan"] = (plan_scores.softmax(0)[:, None, None] * plans).sum(0)
+                else:
+                    res["plan"] = plans[plan_scores.argmax()]
             if radius is not None:
                 # NMS over the best n candidates in slot order (all slots when one box per slot)
                 pool = cand.take(score[i].topk(n).indices.sort().values)

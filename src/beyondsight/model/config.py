@@ -225,6 +225,11 @@ class ModelConfig:
     num_det_keys: int = 50
     #: collision-aware rescoring: agents above this score take part.
     collision_score_threshold: float = 0.3
+    #: the plan is the mean of the command's modes weighted by the softmax of their collision-rescored
+    #: scores, instead of the best-scoring mode (SparseDrive's choice): a decode rule for an uncertain
+    #: mode choice; a colliding mode gets no weight unless every mode collides. Measured on
+    #: `--preset large`: L2 no lower, fewer collisions for BeyondSight (docs/experiments.md).
+    plan_mode_average: bool = False
     # --- ablation switches ---
     temporal_prior: bool = True
     posterior_fusion: bool = True

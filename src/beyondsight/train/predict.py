@@ -121,6 +121,15 @@ def _stream_scenes(model, ds: SceneDataset, batch_size: int, device: torch.devic
             yield [(f, det) for f, det, m in zip(frames, dets, lengths, strict=True) if k < m]
 
 
+def dataset_for(
+    model_cfg, dataroot: str | os.PathLike[str], version: str, split: str, observability_aware: bool
+) -> SceneDataset:
+    """The split with a model's inputs as it was trained on them: its point-cloud range, camera
+    size and LiDAR sweeps; ``observability_aware`` targets (`SceneDataset`)."""
+    return SceneDataset(dataroot, version, split, model_cfg.point_cloud_range, observability_aware=observability_aware,
+                        image_size=camera_input_size(model_cfg), lidar_sweeps=lidar_sweeps(model_cfg))  # fmt: skip
+
+
 @torch.no_grad()
 def predict(
     checkpoint: str | os.PathLike[str],
@@ -133,6 +142,7 @@ def predict(
     hidden_score: str = "as-trained",
     per_class_decode: bool = False,
     num_decode: int | None = None,
+    plan_mode_average: bool = False,
 ) -> dict:
     """Results of a checkpoint on a split, as the nuScenes submission dict (plus trajs and plans).
 
@@ -140,7 +150,9 @@ def predict(
     observability head calls hidden by its class confidence alone (`ModelConfig.
     hidden_score_without_centerness`), a decode rule that needs no retraining. ``per_class_decode``:
     a box per (slot, class) pair (`ModelConfig.decode_per_class`), another such rule; ``num_decode``:
-    boxes per sample instead of the checkpoint's (at most `MAX_BOXES_PER_SAMPLE`, the devkit's cap).
+    boxes per sample instead of the checkpoint's (at most `MAX_BOXES_PER_SAMPLE`, the devkit's cap);
+    ``plan_mode_average``: the plan is the score-weighted mean of the command's modes
+    (`ModelConfig.plan_mode_average`), a rule of the planner's decode.
     """
     from ..core.allocator import keep_freed_memory
     from ..core.progress import progress_bar
@@ -167,10 +179,9 @@ def predict(
     decode = {"hidden_score_without_centerness": True} if hidden_score == "class" else {}
     decode |= {"decode_per_class": True} if per_class_decode else {}
     decode |= {"num_decode": num_decode} if num_decode is not None else {}
+    decode |= {"plan_mode_average": True} if plan_mode_average else {}
     model.cfg = dataclasses.replace(model.cfg, **decode)  # decode rules: no weights change
-    aware = ABLATIONS[cfg["ablation"]]["temporal_prior"]
-    ds = SceneDataset(dataroot, version, split, model.cfg.point_cloud_range, observability_aware=aware,
-                      image_size=camera_input_size(model.cfg), lidar_sweeps=lidar_sweeps(model.cfg))  # fmt: skip
+    ds = dataset_for(model.cfg, dataroot, version, split, ABLATIONS[cfg["ablation"]]["temporal_prior"])
     results: dict[str, list[dict]] = {}
     plans: dict[str, list[list[float]]] = {}
     bar = progress_bar(len(ds), "predict", "frame", progress)
@@ -187,7 +198,7 @@ def predict(
         "meta": {"use_lidar": camera_input_size(model.cfg) is None, "use_camera": camera_input_size(model.cfg) is not None, "use_radar": False, "use_map": False,
                  "use_external": False, "checkpoint": str(checkpoint), "ablation": cfg["ablation"],
                  "hidden_score": hidden_score, "per_class_decode": per_class_decode,
-                 "num_decode": model.cfg.num_decode},
+                 "num_decode": model.cfg.num_decode, "plan_mode_average": plan_mode_average},
         "results": results,
         "plans": plans,
     }  # fmt: skip
