@@ -84,7 +84,7 @@ def main() -> None:
     t0 = time.perf_counter()
     inputs = _load(gt, res, normalize_tolerance(tol), "any")
     t_load = time.perf_counter() - t0
-    scene_of = np.asarray([rec["scene"] for rec in gt["samples"].values()])  # the loader keeps this order
+    scene_of = np.asarray([gt["samples"][t]["scene"] for t in inputs.sample_tokens])
     scenes = list(dict.fromkeys(scene_of))
     rng = np.random.default_rng(0)
     orders = [np.concatenate([np.flatnonzero(scene_of == scenes[j]) for j in rng.integers(0, len(scenes), len(scenes))])

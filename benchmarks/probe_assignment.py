@@ -27,8 +27,7 @@ import torch
 from beyondsight.model.fusion import select_proposals
 from beyondsight.model.instance_bank import with_assignment
 from beyondsight.model.losses import match, select_targets
-from beyondsight.train.loop import collate, load_model
-from beyondsight.train.predict import dataset_for
+from beyondsight.train.loop import collate, dataset_for, load_model
 from probe_common import probe_parser
 
 NEAR_M = 2.0

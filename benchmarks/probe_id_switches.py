@@ -18,8 +18,7 @@ from collections import Counter
 
 import torch
 
-from beyondsight.train.loop import load_model
-from beyondsight.train.predict import dataset_for
+from beyondsight.train.loop import dataset_for, load_model
 from probe_common import probe_parser, stream
 
 NEAR_M = 2.0

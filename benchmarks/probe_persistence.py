@@ -17,8 +17,7 @@ import numpy as np
 import torch
 
 from beyondsight.model.anchors import decode_boxes
-from beyondsight.train.loop import collate, load_model
-from beyondsight.train.predict import dataset_for
+from beyondsight.train.loop import collate, dataset_for, load_model
 from probe_common import probe_parser
 
 RADIUS_M = 2.0

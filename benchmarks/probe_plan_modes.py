@@ -23,8 +23,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from beyondsight.train.loop import load_model
-from beyondsight.train.predict import dataset_for
+from beyondsight.train.loop import dataset_for, load_model
 from probe_common import probe_parser, stream
 
 

@@ -24,8 +24,7 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from beyondsight.train.loop import load_model
-from beyondsight.train.predict import dataset_for
+from beyondsight.train.loop import dataset_for, load_model
 from probe_common import probe_parser, stream
 
 
@@ -34,11 +33,9 @@ def probe(checkpoint: str, dataroot: str, version: str, split: str, scenes: int)
     torch.set_num_threads(1)
     model, _ = load_model(checkpoint)
     ds = dataset_for(model.cfg, dataroot, version, split, observability_aware=True)
-    speed_pred, speed_true, l2 = (
-        [],
-        [],
-        {"chosen": [], "mode average": [], "best mode": [], "constant velocity": []},
-    )
+    chosen, averaged = model.cfg, replace(model.cfg, plan_mode_average=True)
+    speed_pred, speed_true = [], []
+    l2: dict[str, list[float]] = {"chosen": [], "mode average": [], "best mode": [], "constant velocity": []}
     for f, _, out, _ in stream(model, ds, scenes):
         speed_pred.append(float(out.ego_status[0, 0]))
         speed_true.append(float(f.ego_status[0]))
@@ -50,10 +47,10 @@ def probe(checkpoint: str, dataroot: str, version: str, split: str, scenes: int)
         def err(plan: torch.Tensor, future: torch.Tensor = future) -> float:
             return float(torch.linalg.vector_norm(plan - future, dim=-1).mean())
 
-        l2["chosen"].append(err(model.decode(out)[0]["plan"]))
-        model.cfg = replace(model.cfg, plan_mode_average=True)
-        l2["mode average"].append(err(model.decode(out)[0]["plan"]))
-        model.cfg = replace(model.cfg, plan_mode_average=False)
+        for key, decode_cfg in (("chosen", chosen), ("mode average", averaged)):
+            model.cfg = decode_cfg
+            l2[key].append(err(model.decode(out)[0]["plan"]))
+        model.cfg = chosen
         l2["best mode"].append(min(err(p) for p in plans))
         v = torch.as_tensor(f.ego_status[:2], dtype=torch.float32) * 0.5  # m per 0.5 s step
         l2["constant velocity"].append(err(v * torch.arange(1, 7)[:, None]))

@@ -120,6 +120,15 @@ def lidar_sweeps(model_cfg) -> int:
     return model_cfg.bev.lidar_sweeps if model_cfg.input == "lidar" and model_cfg.bev is not None else 1
 
 
+def dataset_for(
+    model_cfg, dataroot: str | os.PathLike[str], version: str, split: str, observability_aware: bool
+) -> SceneDataset:
+    """The split with a model's inputs, the same for `train`, `predict` and the probes: its
+    point-cloud range, camera size and LiDAR sweeps; ``observability_aware`` targets (`SceneDataset`)."""
+    return SceneDataset(dataroot, version, split, model_cfg.point_cloud_range, observability_aware=observability_aware,
+                        image_size=camera_input_size(model_cfg), lidar_sweeps=lidar_sweeps(model_cfg))  # fmt: skip
+
+
 def _image_aug(ds: SceneDataset, seed: int, epoch: int, scene: int):
     """The camera augmentation of one scene in one epoch: one draw for the whole stream, so the
     frames of a sequence agree (SparseDrive); None for LiDAR input."""
@@ -298,8 +307,7 @@ def train(
 
     model = build_model(cfg.preset, **model_kwargs)
     aware = switches["temporal_prior"] or switches["posterior_fusion"]
-    ds = SceneDataset(dataroot, version, cfg.split, model.cfg.point_cloud_range, observability_aware=aware,
-                      image_size=camera_input_size(model.cfg), lidar_sweeps=lidar_sweeps(model.cfg))  # fmt: skip
+    ds = dataset_for(model.cfg, dataroot, version, cfg.split, aware)
     if not ds.scenes:
         raise BeyondSightError(f"{version} split {cfg.split!r} has no scenes")
     lengths = ds.scene_lengths()

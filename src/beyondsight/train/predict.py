@@ -25,7 +25,7 @@ from ..core.gc_pause import freezing
 from ..core.geometry import yaw_to_quaternion
 from ..core.io import write_text_atomic
 from .dataset import Frame, SceneDataset
-from .loop import ABLATIONS, camera_input_size, collate, lidar_sweeps, load_model, resolve_device
+from .loop import ABLATIONS, camera_input_size, collate, dataset_for, load_model, resolve_device
 
 _VEHICLES = ("car", "truck", "bus", "trailer", "construction_vehicle")
 #: per class: (speed above which it moves, attribute when moving, attribute otherwise); the
@@ -119,15 +119,6 @@ def _stream_scenes(model, ds: SceneDataset, batch_size: int, device: torch.devic
             outputs, state = model(collate(frames, device), state, stage=2)
             dets = model.decode(outputs)
             yield [(f, det) for f, det, m in zip(frames, dets, lengths, strict=True) if k < m]
-
-
-def dataset_for(
-    model_cfg, dataroot: str | os.PathLike[str], version: str, split: str, observability_aware: bool
-) -> SceneDataset:
-    """The split with a model's inputs as it was trained on them: its point-cloud range, camera
-    size and LiDAR sweeps; ``observability_aware`` targets (`SceneDataset`)."""
-    return SceneDataset(dataroot, version, split, model_cfg.point_cloud_range, observability_aware=observability_aware,
-                        image_size=camera_input_size(model_cfg), lidar_sweeps=lidar_sweeps(model_cfg))  # fmt: skip
 
 
 @torch.no_grad()
