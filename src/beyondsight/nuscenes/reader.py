@@ -30,6 +30,7 @@ from ..core.gc_pause import no_cycle_collection
 from ..core.geometry import quaternion_to_yaw
 from ..core.tracks import Track
 from .schema import DEVKIT_ADDED_FIELDS, REQUIRED_FIELDS, TABLE_NAMES, VersionError
+from .validated import file_digest, is_validated, record_validated, version_digest
 
 #: the devkit's `box_velocity` default.
 MAX_TIME_DIFF_S = 1.5
@@ -40,19 +41,28 @@ _STANDARD_ANN_FIELDS = frozenset(REQUIRED_FIELDS["sample_annotation"]) | frozens
 
 
 class _CheckedNuScenes(NuScenes):
-    """`NuScenes` whose table loading names the file on malformed JSON instead of a deep traceback."""
+    """`NuScenes` whose table loading names the file on malformed JSON instead of a deep traceback,
+    and keeps each file's digest (`validated.file_digest`) in ``table_digests``."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        self.table_digests: dict[str, str] = {}
+        super().__init__(*args, **kwargs)
 
     def __load_table__(self, table_name: str) -> list:
         path = os.path.join(self.table_root, f"{table_name}.json")
         try:
-            with open(path, encoding="utf-8") as f:
-                table = json.load(f)
+            with open(path, "rb") as f:
+                raw = f.read()
+            digest, text = file_digest(raw), raw.decode("utf-8")
+            del raw  # the bytes and the text of a large table are not both kept while parsing
+            table = json.loads(text)
         except FileNotFoundError:
             raise VersionError(f"missing nuScenes table file {path}") from None
         except (json.JSONDecodeError, UnicodeDecodeError) as e:
             raise VersionError(f"malformed JSON in {path}: {e}".replace("\n", " ")) from None
         if not isinstance(table, list) or not all(isinstance(r, dict) for r in table):
             raise VersionError(f"malformed nuScenes table {path}: expected a list of records")
+        self.table_digests[table_name] = digest
         return table
 
 
@@ -83,7 +93,8 @@ def load_nuscenes(
     Raises `VersionError` (one line) for a missing version folder (listing the versions found), a
     missing table file, malformed JSON, or records the devkit cannot index (e.g. a missing map file);
     with ``check`` (every command that reads tables) also for every problem `validator.validate_tables`
-    finds (NaN coordinates, non-unit quaternions, broken prev/next chains, ...).
+    finds (NaN coordinates, non-unit quaternions, broken prev/next chains, ...), unless the same
+    table files passed the same checks before (`validated`).
     """
     root = Path(dataroot)
     folder = root / version
@@ -107,11 +118,14 @@ def load_nuscenes(
     if check:
         from .validator import validate_tables
 
-        try:
-            # the devkit's own records: the checks ignore the fields it adds, so no copy is needed
-            validate_tables({name: getattr(nusc, name) for name in TABLE_NAMES})
-        except VersionError as e:
-            raise VersionError(f"{folder}: {e}") from None
+        digest = version_digest(nusc.table_digests)
+        if not is_validated(root, version, digest):
+            try:
+                # the devkit's own records: the checks ignore the fields it adds, so no copy is needed
+                validate_tables({name: getattr(nusc, name) for name in TABLE_NAMES})
+            except VersionError as e:
+                raise VersionError(f"{folder}: {e}") from None
+            record_validated(root, version, digest)
     return nusc
 
 
