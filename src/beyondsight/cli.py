@@ -180,6 +180,9 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", action="store_true", help="continue from WORK_DIR/checkpoint.pt")
     p.add_argument("--model-override", action="append", default=[], metavar="KEY=JSON",
                    help="override a ModelConfig field, e.g. ffn_ratio=2 (repeatable)")  # fmt: skip
+    p.add_argument("--class-balance", type=float, default=None, metavar="POWER",
+                   help="weigh each class's targets by (n_max / n_class) ** POWER from the training split's "
+                   "annotations (capped at 5x, mean 1; 0.5 is CBGS's square root): sets loss.class_weights")  # fmt: skip
     p.set_defaults(func=_run_train)
 
 
@@ -189,12 +192,15 @@ def _run_train(args: argparse.Namespace) -> None:
     d = TrainConfig()
     lr1 = args.lr_stage1 or args.lr or d.lr_stage1
     lr2 = args.lr_stage2 or args.lr or d.lr_stage2
+    overrides = _overrides(args.model_override)
+    if args.class_balance is not None:
+        overrides = _with_class_balance(overrides, args)
     cfg = TrainConfig(
         preset=args.preset, ablation=args.ablation, split=args.split, batch_size=args.batch_size,
         stage1_epochs=args.stage1_epochs, stage2_epochs=args.stage2_epochs, max_steps=args.max_steps,
         lr_stage1=lr1, lr_stage2=lr2, warmup_iters=args.warmup, weight_decay=args.weight_decay,
         grad_clip=args.grad_clip, amp=args.amp, threads=args.threads, checkpoint_every=args.checkpoint_every,
-        seed=args.seed, device=args.device, model_overrides=_overrides(args.model_override),
+        seed=args.seed, device=args.device, model_overrides=overrides,
         pretrained=args.pretrained, augment=args.augment,
         backbone_mult_stage1=args.encoder_lr_mult[0], backbone_mult_stage2=args.encoder_lr_mult[1],
     )  # fmt: skip
@@ -203,6 +209,24 @@ def _run_train(args: argparse.Namespace) -> None:
 
     if int(os.environ.get("RANK", "0")) == 0:  # the only process, or rank 0 of a torchrun
         print(f"wrote {out} and {out.with_name('train_log.csv')}")
+
+
+def _with_class_balance(overrides: dict, args: argparse.Namespace) -> dict:
+    """``overrides`` with ``loss.class_weights`` from the training split's class counts."""
+    from .core.classes import DETECTION_NAMES
+    from .train.class_balance import class_weights, split_class_counts
+
+    loss = overrides.get("loss", {})
+    if not isinstance(loss, dict) or "class_weights" in loss:
+        raise BeyondSightError("--class-balance sets loss.class_weights: give one or the other, not both")
+    try:
+        weights = class_weights(
+            split_class_counts(args.dataroot, args.version, args.split), args.class_balance
+        )
+    except ValueError as e:
+        raise BeyondSightError(f"--class-balance {args.class_balance}: {e}") from None
+    print("class weights: " + ", ".join(f"{c} {w:g}" for c, w in zip(DETECTION_NAMES, weights, strict=True)))
+    return overrides | {"loss": loss | {"class_weights": list(weights)}}
 
 
 def _overrides(items: list[str]) -> dict:

@@ -97,7 +97,10 @@ def test_broken_checkpoints_are_refused(trained: tuple[Path, Path], tmp_path: Pa
      (["--grad-clip", "0"], "grad_clip"),
      (["--lr", "-1"], "lr_stage1"),
      (["--encoder-lr-mult", "1", "-0.1"], "backbone_mult_stage2 must not be negative"),
-     (["--split", "nope"], "nope")],
+     (["--split", "nope"], "nope"),
+     (["--class-balance", "-1"], "--class-balance -1.0: class balance: power"),
+     (["--class-balance", "0.5", "--model-override", 'loss={"class_weights": [1,1,1,1,1,1,1,1,1,1]}'],
+      "--class-balance sets loss.class_weights")],
 )  # fmt: skip
 def test_bad_train_arguments_are_refused_before_any_work(
     trained: tuple[Path, Path], tmp_path: Path, argv: list[str], message: str
@@ -140,3 +143,24 @@ def test_the_encoder_learning_rate_share_reaches_the_training_record(
     assert code == 0, err
     record = json.loads((work / "train_config.json").read_text())
     assert (record["backbone_mult_stage1"], record["backbone_mult_stage2"]) == (1.0, 0.25)
+
+
+def test_class_balance_sets_the_loss_weights_from_the_training_split(
+    trained: tuple[Path, Path], tmp_path: Path
+) -> None:
+    from beyondsight.train.checkpoints import load_model
+    from beyondsight.train.class_balance import class_weights, split_class_counts
+
+    root, _ = trained
+    work = tmp_path / "w"
+    code, err = run(["train", "--dataroot", root, "--version", VERSION, "--work-dir", work, "--max-steps", "1",
+                     "--batch-size", "1", "--class-balance", "0.5",
+                     *[a for k, v in TINY.items() for a in ("--model-override", f"{k}={json.dumps(v)}")]])  # fmt: skip
+    assert code == 0, err
+    want = class_weights(split_class_counts(root, VERSION, "train"), 0.5)
+    assert len(set(want)) > 1  # the split's classes are not balanced: the weights differ
+    record = json.loads((work / "train_config.json").read_text())
+    assert tuple(record["model_overrides"]["loss"]["class_weights"]) == want
+    model, _ = load_model(work / "model.pt")
+    assert model.cfg.loss.class_weights == want
+    assert model.cfg.loss.plan_cls_loss == "ce"  # the preset's other loss settings stay

@@ -208,3 +208,47 @@ def test_hidden_centerness_options_are_checked() -> None:
         LossConfig(hidden_centerness_tolerance={"vehicle": [0, 0, 0]})
     with pytest.raises(EvalInputError, match=">= 0"):
         LossConfig(hidden_centerness_tolerance=dict(FITTED, vehicle=[0.1, -0.2, 0.0]))
+
+
+def _focal_elements(x: torch.Tensor, t: torch.Tensor, alpha: float, gamma: float) -> torch.Tensor:
+    p = torch.sigmoid(x)
+    return -alpha * t * (1 - p) ** gamma * torch.log(p) - (1 - alpha) * (1 - t) * p**gamma * torch.log(1 - p)
+
+
+def test_class_weights_scale_each_targets_terms_by_its_class() -> None:
+    """A car (weight 3) and a pedestrian (weight 0.5), both predicted imperfectly: the box, centerness
+    and yawness terms are the weighted mean of each target's own terms, and in the classification
+    loss only each target's positive entry is weighted; all-ones weights change nothing."""
+    boxes = torch.tensor(
+        [[5.0, 1.0, 0.0, 2.0, 4.0, 1.5, 0.2, 1.0, 0.0], [-3.0, 8.0, 0.0, 0.7, 0.7, 1.8, 1.0, 0.0, 0.0]]
+    )
+    det, tgt = _det(boxes, torch.tensor([0, 5]), n_extra=1)
+    det.anchor[0, 0, 0] += 0.7
+    det.anchor[0, 1, 1] -= 0.4
+    det.cls = torch.randn(det.cls.shape, generator=torch.Generator().manual_seed(0))
+    det.quality = torch.tensor([[[0.3, -0.2], [-0.5, 0.4], [0.0, 0.0]]])
+    both = [(torch.tensor([0, 1]), torch.tensor([0, 1]))]
+    w = [1.0] * 10
+    w[0], w[5] = 3.0, 0.5
+    weighted = detection_loss(det, [tgt], both, LossConfig(class_weights=tuple(w)))
+    plain = detection_loss(det, [tgt], both, CFG)
+    ones = detection_loss(det, [tgt], both, LossConfig(class_weights=(1.0,) * 10))
+    for key in plain:
+        torch.testing.assert_close(ones[key], plain[key])
+    alone = [detection_loss(det, [tgt], [(torch.tensor([i]), torch.tensor([i]))], CFG) for i in (0, 1)]
+    for key in ("box", "cns", "yns"):
+        torch.testing.assert_close(weighted[key], (3.0 * alone[0][key] + 0.5 * alone[1][key]) / 2)
+    cls_t = torch.zeros_like(det.cls)
+    cls_t[0, 0, 0] = cls_t[0, 1, 5] = 1.0
+    elem_w = torch.ones_like(det.cls)
+    elem_w[0, 0, 0], elem_w[0, 1, 5] = 3.0, 0.5
+    ref = CFG.cls_weight * (_focal_elements(det.cls, cls_t, 0.25, 2.0) * elem_w).sum() / 2
+    torch.testing.assert_close(weighted["cls"], ref)
+
+
+def test_class_weights_are_checked() -> None:
+    with pytest.raises(ValueError, match="10 finite weights > 0"):
+        LossConfig(class_weights=(1.0, 2.0))
+    with pytest.raises(ValueError, match="10 finite weights > 0"):
+        LossConfig(class_weights=(1.0,) * 9 + (0.0,))
+    assert LossConfig(class_weights=[2] * 10).class_weights == (2.0,) * 10  # type: ignore[arg-type]

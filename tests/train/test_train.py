@@ -294,6 +294,12 @@ def test_loss_overrides_reach_the_model_and_survive_the_checkpoint(data: Path, t
     over = model_overrides({"loss": {"uncarried_hidden": "ignore", "box_dim_weights": [1.0] * 10}})
     assert over["loss"].uncarried_hidden == "ignore" and over["loss"].box_dim_weights == (1.0,) * 10
     assert over["loss"].cls_weight == 2.0  # fields not named keep their defaults
+    assert over["loss"].plan_cls_loss == "focal"  # LossConfig's, without a preset
+    # with the preset, those of the preset: sim-small's softmax plan-mode loss stays
+    assert (
+        model_overrides({"loss": {"uncarried_hidden": "ignore"}}, "sim-small")["loss"].plan_cls_loss == "ce"
+    )
+    assert model_overrides({"bev": {"subcell": True}}, "nuscenes-r50")["bev"].subcell  # no BEV in the preset
     with pytest.raises(ValueError, match="uncarried_hidden"):
         model_overrides({"loss": {"uncarried_hidden": "drop"}})
     cfg = TrainConfig(

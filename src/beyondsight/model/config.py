@@ -26,6 +26,7 @@ in the fusion decoder, so those combinations are rejected when the config is bui
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -123,8 +124,24 @@ class LossConfig:
     #: the tolerance of "tolerance" as ``{group: (alpha, beta, gamma)}`` (a fitted ``tolerance.json``'s
     #: ``coefficients``); None is the paper's table (`core.constants.PAPER_TOLERANCE`).
     hidden_centerness_tolerance: dict[str, Any] | None = None
+    #: a weight per class (`DETECTION_NAMES` order) on each matched target's detection terms (its
+    #: positive classification entry, box L1, centerness, yawness), the loss-side form of
+    #: class-balanced sampling (Zhu et al. 2019, CBGS) for a streaming model, whose scenes cannot be
+    #: resampled per class; `train.class_balance.class_weights` derives it from the training split.
+    #: None weighs every class 1.
+    class_weights: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
+        if self.class_weights is not None:
+            from beyondsight.core.classes import DETECTION_NAMES
+
+            w = tuple(float(x) for x in self.class_weights)
+            if len(w) != len(DETECTION_NAMES) or not all(math.isfinite(x) and x > 0 for x in w):
+                raise ValueError(
+                    f"class_weights must be {len(DETECTION_NAMES)} finite weights > 0 "
+                    f"({', '.join(DETECTION_NAMES)}), not {self.class_weights!r}"
+                )
+            object.__setattr__(self, "class_weights", w)  # a JSON list in, a tuple kept
         if self.plan_cls_loss not in ("focal", "ce"):
             raise ValueError(f"plan_cls_loss must be 'focal' or 'ce', not {self.plan_cls_loss!r}")
         if self.uncarried_hidden not in ("hungarian", "ignore"):

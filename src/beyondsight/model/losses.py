@@ -233,13 +233,17 @@ def assigned_track_ids(
     return ids
 
 
-def sigmoid_focal(logits: Tensor, targets: Tensor, alpha: float, gamma: float) -> Tensor:
-    """Summed sigmoid focal loss (RetinaNet); ``targets`` in [0, 1], same shape as ``logits``."""
+def sigmoid_focal(
+    logits: Tensor, targets: Tensor, alpha: float, gamma: float, weight: Tensor | None = None
+) -> Tensor:
+    """Summed sigmoid focal loss (RetinaNet); ``targets`` in [0, 1], same shape as ``logits``;
+    ``weight`` (broadcastable) scales each element."""
     p = logits.sigmoid()
     ce = F.binary_cross_entropy_with_logits(logits, targets, reduction="none")
     p_t = p * targets + (1 - p) * (1 - targets)
     a_t = alpha * targets + (1 - alpha) * (1 - targets)
-    return (a_t * (1 - p_t).pow(gamma) * ce).sum()
+    loss = a_t * (1 - p_t).pow(gamma) * ce
+    return (loss if weight is None else loss * weight).sum()
 
 
 def detection_loss(
@@ -272,7 +276,11 @@ def detection_loss(
             slacks.append(pred.new_zeros(len(qi)) if t.slack is None else t.slack[ti].to(pred))
     num = max(sum(len(p) for p in preds), 1)
     cls_logits = det.cls[keep]
-    loss_cls = sigmoid_focal(cls_logits, cls_t[keep], cfg.focal_alpha, cfg.focal_gamma) / num
+    class_w = None if cfg.class_weights is None else det.cls.new_tensor(cfg.class_weights)
+    cls_w = None
+    if class_w is not None:  # a positive entry of class c counts class_w[c]; negatives count 1
+        cls_w = 1.0 + cls_t[keep] * (class_w - 1.0)
+    loss_cls = sigmoid_focal(cls_logits, cls_t[keep], cfg.focal_alpha, cfg.focal_gamma, cls_w) / num
     out = {"cls": cfg.cls_weight * loss_cls}
     if not preds:
         zero = det.anchor.sum() * 0.0
@@ -282,20 +290,21 @@ def detection_loss(
             out["yns"] = out["cns"]
         return out
     pred, tgt, w = torch.cat(preds), torch.cat(tgts), torch.cat(wts)
+    target_w = None if class_w is None else class_w[torch.cat(labels)]  # (M,) each target's class weight
+    if target_w is not None:
+        w = w * target_w[:, None]
     dim_w = pred.new_tensor(cfg.box_dim_weights)
     out["box"] = cfg.box_weight * ((pred - tgt).abs() * w * dim_w).sum() / num
     if det.quality is not None:
         q = torch.cat(qual)
         err = (pred[:, X : Z + 1] - tgt[:, X : Z + 1]).detach().norm(dim=-1)
         cns_t = torch.exp(-(err - torch.cat(slacks)).clamp_min(0.0))
-        out["cns"] = (
-            cfg.centerness_weight * F.binary_cross_entropy_with_logits(q[:, 0], cns_t, reduction="sum") / num
-        )
+        cns = F.binary_cross_entropy_with_logits(q[:, 0], cns_t, weight=target_w, reduction="sum")
+        out["cns"] = cfg.centerness_weight * cns / num
         cos_sim = (pred[:, SIN_YAW : COS_YAW + 1] * tgt[:, SIN_YAW : COS_YAW + 1]).sum(-1).detach()
         yns_t = (cos_sim > 0).to(q.dtype)
-        out["yns"] = (
-            cfg.yawness_weight * sigmoid_focal(q[:, 1], yns_t, cfg.focal_alpha, cfg.focal_gamma) / num
-        )
+        yns = sigmoid_focal(q[:, 1], yns_t, cfg.focal_alpha, cfg.focal_gamma, target_w)
+        out["yns"] = cfg.yawness_weight * yns / num
     return out
 
 

@@ -18,14 +18,17 @@ from ..core.io import write_json_atomic
 from ..model.beyondsight import build_model
 
 
-def model_overrides(overrides: dict) -> dict:
-    """Overrides as stored in JSON (nested ``bev`` / ``loss`` as dicts, lists for tuples) -> `ModelConfig`
-    fields; ``loss`` overrides only the fields it names."""
-    from ..model.config import BEVConfig, CameraConfig, LossConfig
+def model_overrides(overrides: dict, preset: str | None = None) -> dict:
+    """Overrides as stored in JSON (nested ``bev`` / ``loss`` / ``camera`` as dicts, lists for
+    tuples) -> `ModelConfig` fields. A nested dict overrides only the fields it names: the others
+    keep ``preset``'s values (e.g. sim-small's softmax plan-mode loss), or the dataclass defaults
+    without a preset."""
+    from ..model.config import PRESETS, BEVConfig, CameraConfig, LossConfig
 
     def tuples(d: dict) -> dict:
         return {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
 
+    base = PRESETS[preset]() if preset in PRESETS else {}
     out = tuples(dict(overrides))
     for key, kind in (("bev", BEVConfig), ("loss", LossConfig), ("camera", CameraConfig)):
         if isinstance(out.get(key), dict):
@@ -35,7 +38,9 @@ def model_overrides(overrides: dict) -> dict:
                 raise BeyondSightError(
                     f"model override {key}: unknown field(s) {', '.join(unknown)} (known: {', '.join(sorted(known))})"
                 )
-            out[key] = kind(**tuples(out[key]))
+            start = base.get(key)
+            start = start if isinstance(start, kind) else kind()
+            out[key] = dataclasses.replace(start, **tuples(out[key]))
     return out
 
 
@@ -106,7 +111,10 @@ def load_model(checkpoint: str | os.PathLike[str], device: str = "cpu") -> tuple
     try:
         model = build_model(
             str(cfg.get("preset")),
-            **(ABLATIONS[cfg["ablation"]] | model_overrides(cfg.get("model_overrides", {}))),
+            **(
+                ABLATIONS[cfg["ablation"]]
+                | model_overrides(cfg.get("model_overrides", {}), str(cfg.get("preset")))
+            ),
         )
         model.load_state_dict(payload["model"])
     except (BeyondSightError, TypeError, ValueError) as e:

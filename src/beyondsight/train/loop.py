@@ -285,7 +285,7 @@ def train(
         raise BeyondSightError(f"unknown ablation {cfg.ablation!r} (choose from {', '.join(ABLATIONS)})")
     _check_schedule(cfg)
     switches = ABLATIONS[cfg.ablation]
-    model_kwargs = switches | model_overrides(cfg.model_overrides)
+    model_kwargs = switches | model_overrides(cfg.model_overrides, cfg.preset)
     model_config(cfg.preset, **model_kwargs)  # bad names and types fail here, before any work
     if cfg.pretrained and not Path(cfg.pretrained).is_file():
         raise BeyondSightError(f"--pretrained {cfg.pretrained}: no such file")
