@@ -19,6 +19,8 @@ from beyondsight.train.loop import train
 from train_overrides import TINY
 
 VERSION = "v1.0-sim-permanence"
+#: `TINY` as ``train`` arguments
+TINY_ARGS = [a for k, v in TINY.items() for a in ("--model-override", f"{k}={json.dumps(v)}")]
 
 
 @pytest.fixture(scope="module")
@@ -132,16 +134,18 @@ def test_resume_refuses_a_checkpoint_of_another_model(trained: tuple[Path, Path]
     assert_refused(code, err, "checkpoint.pt", "config.", outputs=[work / "model.pt"], root=tmp_path)
 
 
+def _train_record(root: Path, work: Path, *extra: str) -> dict:
+    """``train_config.json`` of a one-step training of the tiny model with ``extra`` arguments."""
+    code, err = run(["train", "--dataroot", root, "--version", VERSION, "--work-dir", work, "--max-steps", "1",
+                     "--batch-size", "1", *extra, *TINY_ARGS])  # fmt: skip
+    assert code == 0, err
+    return json.loads((work / "train_config.json").read_text())
+
+
 def test_the_encoder_learning_rate_share_reaches_the_training_record(
     trained: tuple[Path, Path], tmp_path: Path
 ) -> None:
-    root, _ = trained
-    work = tmp_path / "w"
-    code, err = run(["train", "--dataroot", root, "--version", VERSION, "--work-dir", work, "--max-steps", "1",
-                     "--batch-size", "1", "--encoder-lr-mult", "1", "0.25",
-                     *[a for k, v in TINY.items() for a in ("--model-override", f"{k}={json.dumps(v)}")]])  # fmt: skip
-    assert code == 0, err
-    record = json.loads((work / "train_config.json").read_text())
+    record = _train_record(trained[0], tmp_path / "w", "--encoder-lr-mult", "1", "0.25")
     assert (record["backbone_mult_stage1"], record["backbone_mult_stage2"]) == (1.0, 0.25)
 
 
@@ -151,15 +155,10 @@ def test_class_balance_sets_the_loss_weights_from_the_training_split(
     from beyondsight.train.checkpoints import load_model
     from beyondsight.train.class_balance import class_weights, split_class_counts
 
-    root, _ = trained
-    work = tmp_path / "w"
-    code, err = run(["train", "--dataroot", root, "--version", VERSION, "--work-dir", work, "--max-steps", "1",
-                     "--batch-size", "1", "--class-balance", "0.5",
-                     *[a for k, v in TINY.items() for a in ("--model-override", f"{k}={json.dumps(v)}")]])  # fmt: skip
-    assert code == 0, err
+    root, work = trained[0], tmp_path / "w"
+    record = _train_record(root, work, "--class-balance", "0.5")
     want = class_weights(split_class_counts(root, VERSION, "train"), 0.5)
     assert len(set(want)) > 1  # the split's classes are not balanced: the weights differ
-    record = json.loads((work / "train_config.json").read_text())
     assert tuple(record["model_overrides"]["loss"]["class_weights"]) == want
     model, _ = load_model(work / "model.pt")
     assert model.cfg.loss.class_weights == want
