@@ -120,6 +120,12 @@ def lidar_sweeps(model_cfg) -> int:
     return model_cfg.bev.lidar_sweeps if model_cfg.input == "lidar" and model_cfg.bev is not None else 1
 
 
+def observability_aware(switches: dict) -> bool:
+    """Whether an ablation's targets tell observable from unobservable boxes (`SceneDataset`): the
+    rows with a temporal prior or a posterior fusion, whose losses read that flag."""
+    return bool(switches["temporal_prior"] or switches["posterior_fusion"])
+
+
 def dataset_for(
     model_cfg, dataroot: str | os.PathLike[str], version: str, split: str, observability_aware: bool
 ) -> SceneDataset:
@@ -306,8 +312,7 @@ def train(
     random.seed(cfg.seed)
 
     model = build_model(cfg.preset, **model_kwargs)
-    aware = switches["temporal_prior"] or switches["posterior_fusion"]
-    ds = dataset_for(model.cfg, dataroot, version, cfg.split, aware)
+    ds = dataset_for(model.cfg, dataroot, version, cfg.split, observability_aware(switches))
     if not ds.scenes:
         raise BeyondSightError(f"{version} split {cfg.split!r} has no scenes")
     lengths = ds.scene_lengths()

@@ -25,7 +25,15 @@ from ..core.gc_pause import freezing
 from ..core.geometry import yaw_to_quaternion
 from ..core.io import write_text_atomic
 from .dataset import Frame, SceneDataset
-from .loop import ABLATIONS, camera_input_size, collate, dataset_for, load_model, resolve_device
+from .loop import (
+    ABLATIONS,
+    camera_input_size,
+    collate,
+    dataset_for,
+    load_model,
+    observability_aware,
+    resolve_device,
+)
 
 _VEHICLES = ("car", "truck", "bus", "trailer", "construction_vehicle")
 #: per class: (speed above which it moves, attribute when moving, attribute otherwise); the
@@ -172,7 +180,7 @@ def predict(
     decode |= {"num_decode": num_decode} if num_decode is not None else {}
     decode |= {"plan_mode_average": True} if plan_mode_average else {}
     model.cfg = dataclasses.replace(model.cfg, **decode)  # decode rules: no weights change
-    ds = dataset_for(model.cfg, dataroot, version, split, ABLATIONS[cfg["ablation"]]["temporal_prior"])
+    ds = dataset_for(model.cfg, dataroot, version, split, observability_aware(ABLATIONS[cfg["ablation"]]))
     results: dict[str, list[dict]] = {}
     plans: dict[str, list[list[float]]] = {}
     bar = progress_bar(len(ds), "predict", "frame", progress)
