@@ -39,7 +39,6 @@ def test_the_digests_are_of_the_file_bytes_and_cover_every_table(tmp_path):
         assert nusc.table_digests[name] == hashlib.blake2b(raw, digest_size=20).hexdigest()
     record = validated.record_path(tmp_path, VERSION).read_text().strip()
     assert record == validated.version_digest(nusc.table_digests)
-    assert validated.version_digest({k: v for k, v in nusc.table_digests.items() if k != "map"}) is None
 
 
 def test_a_second_load_of_the_same_tables_skips_the_checks(tmp_path, counted):

@@ -29,6 +29,7 @@ from ..core.classes import category_to_detection_name
 from ..core.gc_pause import no_cycle_collection
 from ..core.geometry import quaternion_to_yaw
 from ..core.tracks import Track
+from . import validator
 from .schema import DEVKIT_ADDED_FIELDS, REQUIRED_FIELDS, TABLE_NAMES, VersionError
 from .validated import file_digest, is_validated, record_validated, version_digest
 
@@ -116,13 +117,11 @@ def load_nuscenes(
         detail = f"{type(e).__name__}: {e}".replace("\n", " ")
         raise VersionError(f"cannot index nuScenes version {version!r} under {root}: {detail}") from None
     if check:
-        from .validator import validate_tables
-
         digest = version_digest(nusc.table_digests)
         if not is_validated(root, version, digest):
             try:
                 # the devkit's own records: the checks ignore the fields it adds, so no copy is needed
-                validate_tables({name: getattr(nusc, name) for name in TABLE_NAMES})
+                validator.validate_tables({name: getattr(nusc, name) for name in TABLE_NAMES})
             except VersionError as e:
                 raise VersionError(f"{folder}: {e}") from None
             record_validated(root, version, digest)
@@ -134,7 +133,6 @@ def _explain_unindexable(folder: Path) -> None:
     record and field at fault (raises `VersionError`); returns if it finds nothing."""
     from ..core.errors import BeyondSightError
     from ..core.io import read_json
-    from .validator import validate_tables
 
     try:
         tables = {t: read_json(folder / f"{t}.json") for t in TABLE_NAMES}
@@ -143,7 +141,7 @@ def _explain_unindexable(folder: Path) -> None:
     if not all(isinstance(v, list) and all(isinstance(r, dict) for r in v) for v in tables.values()):
         return
     try:
-        validate_tables(tables)
+        validator.validate_tables(tables)
     except VersionError as e:
         raise VersionError(f"{folder}: {e}") from None
 

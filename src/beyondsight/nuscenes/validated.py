@@ -42,11 +42,9 @@ def checks_digest() -> str:
     return h.hexdigest()
 
 
-def version_digest(table_digests: Mapping[str, str]) -> str | None:
-    """The key of a version: its table files' digests (`file_digest`) and the checks'; None when a
-    table's digest is missing (a loader that did not go through `file_digest`)."""
-    if any(name not in table_digests for name in TABLE_NAMES):
-        return None
+def version_digest(table_digests: Mapping[str, str]) -> str:
+    """The key of a version: its table files' digests (`file_digest`, one per `TABLE_NAMES`) and
+    the checks'."""
     h = hashlib.blake2b(digest_size=20)
     h.update(checks_digest().encode())
     for name in TABLE_NAMES:
@@ -58,21 +56,17 @@ def record_path(dataroot: str | os.PathLike[str], version: str) -> Path:
     return Path(dataroot) / ".beyondsight" / f"validated-{version}.txt"
 
 
-def is_validated(dataroot: str | os.PathLike[str], version: str, digest: str | None) -> bool:
+def is_validated(dataroot: str | os.PathLike[str], version: str, digest: str) -> bool:
     """Whether ``version``'s tables, with this `version_digest`, passed the checks before."""
-    if digest is None:
-        return False
     try:
         return record_path(dataroot, version).read_text(encoding="utf-8").strip() == digest
     except (OSError, UnicodeDecodeError):
         return False
 
 
-def record_validated(dataroot: str | os.PathLike[str], version: str, digest: str | None) -> None:
+def record_validated(dataroot: str | os.PathLike[str], version: str, digest: str) -> None:
     """Remember that tables with this digest passed (atomically); silently nothing where the data
     root is read-only."""
-    if digest is None:
-        return
     try:
         core_io.write_text_atomic(record_path(dataroot, version), digest + "\n")
     except OSError:

@@ -120,7 +120,7 @@ def lidar_sweeps(model_cfg) -> int:
     return model_cfg.bev.lidar_sweeps if model_cfg.input == "lidar" and model_cfg.bev is not None else 1
 
 
-def observability_aware(switches: dict) -> bool:
+def observability_aware_targets(switches: dict) -> bool:
     """Whether an ablation's targets tell observable from unobservable boxes (`SceneDataset`): the
     rows with a temporal prior or a posterior fusion, whose losses read that flag."""
     return bool(switches["temporal_prior"] or switches["posterior_fusion"])
@@ -312,7 +312,7 @@ def train(
     random.seed(cfg.seed)
 
     model = build_model(cfg.preset, **model_kwargs)
-    ds = dataset_for(model.cfg, dataroot, version, cfg.split, observability_aware(switches))
+    ds = dataset_for(model.cfg, dataroot, version, cfg.split, observability_aware_targets(switches))
     if not ds.scenes:
         raise BeyondSightError(f"{version} split {cfg.split!r} has no scenes")
     lengths = ds.scene_lengths()

@@ -31,7 +31,7 @@ from .loop import (
     collate,
     dataset_for,
     load_model,
-    observability_aware,
+    observability_aware_targets,
     resolve_device,
 )
 
@@ -180,7 +180,9 @@ def predict(
     decode |= {"num_decode": num_decode} if num_decode is not None else {}
     decode |= {"plan_mode_average": True} if plan_mode_average else {}
     model.cfg = dataclasses.replace(model.cfg, **decode)  # decode rules: no weights change
-    ds = dataset_for(model.cfg, dataroot, version, split, observability_aware(ABLATIONS[cfg["ablation"]]))
+    ds = dataset_for(
+        model.cfg, dataroot, version, split, observability_aware_targets(ABLATIONS[cfg["ablation"]])
+    )
     results: dict[str, list[dict]] = {}
     plans: dict[str, list[list[float]]] = {}
     bar = progress_bar(len(ds), "predict", "frame", progress)
