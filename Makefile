@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed
 # lies there); a CUDA build e.g. TORCH="torch==2.13.0 --index-url https://download.pytorch.org/whl/cu126"
 TORCH ?= torch==2.13.0
 
-.PHONY: venv demo demo-quick test test-fast lint bench clean
+.PHONY: venv demo demo-small demo-quick test test-fast lint bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -20,8 +20,13 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
+# the large preset (160 scenes, about 50 min from the committed rows under checkpoints/large/)
 demo: $(STAMP)
 	$(BIN)/beyondsight demo --work-dir $(WORK)
+
+# the 40-scene preset (about 10 min, rows under checkpoints/)
+demo-small: $(STAMP)
+	$(BIN)/beyondsight demo --preset small --work-dir $(WORK)-small
 
 demo-quick: $(STAMP)
 	$(BIN)/beyondsight demo --quick --work-dir $(WORK)-quick

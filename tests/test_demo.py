@@ -298,7 +298,7 @@ def test_demo_command_line_sets_the_configuration(monkeypatch: pytest.MonkeyPatc
 
     seen = {}
     monkeypatch.setattr(demo_module, "demo", lambda work, cfg, **kw: seen.update(cfg=cfg, **kw))
-    main(["demo", "--work-dir", "w", "--scenes", "160", "--traffic", "nuscenes", "--lidar-sweeps", "5",
+    main(["demo", "--work-dir", "w", "--preset", "small", "--scenes", "160", "--traffic", "nuscenes", "--lidar-sweeps", "5",
           "--visibility", "--augment", "--stage1-epochs", "3", "--model-override", 'bev={"subcell":true}',
           "--hidden-score", "class", "--encoder-lr-mult", "1", "0.1"])  # fmt: skip
     cfg = seen["cfg"]
@@ -393,6 +393,11 @@ def test_demo_command_line_preset(monkeypatch: pytest.MonkeyPatch, capsys: pytes
     assert (seen["cfg"].hidden_score, seen["cfg"].ablations) == ("as-trained", ())
     assert seen["cfg"].scenes == 160 and seen["cfg"].checkpoint_set == "large"
     main(["demo", "--work-dir", "w"])
-    assert seen["cfg"] == DemoConfig()  # no flag given: the defaults, untouched
-    assert main(["demo", "--work-dir", "w", "--quick", "--preset", "large"]) == 2
-    assert "--quick and --preset large" in capsys.readouterr().err
+    assert seen["cfg"] == DemoConfig.large()  # no flag given: the large preset, untouched (`make demo`)
+    main(["demo", "--work-dir", "w", "--preset", "small"])
+    assert seen["cfg"] == DemoConfig()
+    main(["demo", "--work-dir", "w", "--quick"])
+    assert seen["cfg"] == DemoConfig.quick()
+    for preset in ("large", "small"):
+        assert main(["demo", "--work-dir", "w", "--quick", "--preset", preset]) == 2
+        assert f"--quick and --preset {preset}" in capsys.readouterr().err

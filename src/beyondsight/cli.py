@@ -12,6 +12,9 @@ from .core.errors import BeyondSightError
 from .eval_cli import add_eval_commands
 from .sim_cli import TRAFFIC_CHOICES, add_simulate_command
 
+#: `demo --preset`: the first is the default (what `make demo` runs)
+DEMO_PRESETS = ("large", "small")
+
 
 def _add_plot_scene(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("plot-scene", help="BEV frames of a scene: map, LiDAR, boxes, hidden truth")
@@ -205,10 +208,15 @@ def _run_train(args: argparse.Namespace) -> None:
         backbone_mult_stage1=args.encoder_lr_mult[0], backbone_mult_stage2=args.encoder_lr_mult[1],
     )  # fmt: skip
     out = train(args.dataroot, args.version, args.work_dir, cfg, resume=args.resume, progress=True, log=print)
+    if _is_rank0():
+        print(f"wrote {out} and {out.with_name('train_log.csv')}")
+
+
+def _is_rank0() -> bool:
+    """The only process, or rank 0 of a torchrun: the one that speaks for all of them."""
     import os
 
-    if int(os.environ.get("RANK", "0")) == 0:  # the only process, or rank 0 of a torchrun
-        print(f"wrote {out} and {out.with_name('train_log.csv')}")
+    return int(os.environ.get("RANK", "0")) == 0
 
 
 def _with_class_balance(overrides: dict, args: argparse.Namespace) -> dict:
@@ -225,7 +233,10 @@ def _with_class_balance(overrides: dict, args: argparse.Namespace) -> dict:
         )
     except ValueError as e:
         raise BeyondSightError(f"--class-balance {args.class_balance}: {e}") from None
-    print("class weights: " + ", ".join(f"{c} {w:g}" for c, w in zip(DETECTION_NAMES, weights, strict=True)))
+    if _is_rank0():
+        print(
+            "class weights: " + ", ".join(f"{c} {w:g}" for c, w in zip(DETECTION_NAMES, weights, strict=True))
+        )
     return overrides | {"loss": loss | {"class_weights": list(weights)}}
 
 
@@ -297,10 +308,12 @@ def _run_predict(args: argparse.Namespace) -> None:
 def _add_demo(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="the whole chain on the simulator, with a report")
     p.add_argument("--work-dir", required=True)
-    p.add_argument("--quick", action="store_true", help="a small configuration (minutes)")
-    p.add_argument("--preset", choices=("default", "large"), default="default",
-                   help="large: 160 scenes of the nuScenes-like mix with sweeps, visibility and augmentation "
-                        "(demo.DemoConfig.large; its committed rows lie under checkpoints/large/)")  # fmt: skip
+    p.add_argument("--quick", action="store_true", help="a tiny configuration (minutes; trains its own rows)")
+    p.add_argument("--preset", choices=DEMO_PRESETS, default=None,
+                   help="large (the default): 160 scenes of the nuScenes-like mix with sweeps, visibility and "
+                        "augmentation, about 50 min (demo.DemoConfig.large, rows under checkpoints/large/); "
+                        "small: 40 scenes of the town's own mix, one sweep, about 10 min (demo.DemoConfig(), "
+                        "rows under checkpoints/)")  # fmt: skip
     p.add_argument(
         "--retrain", action="store_true", help="train the models even if checkpoints are committed"
     )
@@ -316,23 +329,25 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
         "prior,prior-fusion,prior-fusion-unobs, none with --quick)",
     )
     g = p.add_argument_group(
-        "data and models (any change from the defaults needs a new --work-dir and trains every row: "
-        "the committed checkpoints are for the default configuration)"
+        "data and models (any change from the preset needs a new --work-dir and trains every row: "
+        "the committed checkpoints are for the presets as they are; None: the preset's value)"
     )
-    g.add_argument("--scenes", type=int, default=None, help="scenes to simulate (None: 40, 8 with --quick)")
+    g.add_argument(
+        "--scenes", type=int, default=None, help="scenes to simulate (large 160, small 40, quick 8)"
+    )
     g.add_argument("--traffic", choices=TRAFFIC_CHOICES, default=None,
                    help="class mix: the default, or one closer to nuScenes' (docs/simulator.md)")  # fmt: skip
     g.add_argument("--lidar-sweeps", type=int, default=None, metavar="N",
-                   help="LiDAR sweeps per keyframe the models aggregate (> 1 also simulates the 10 Hz sweeps; None: 1)")  # fmt: skip
+                   help="LiDAR sweeps per keyframe the models aggregate (> 1 also simulates the 10 Hz sweeps; large 5, small 1)")  # fmt: skip
     g.add_argument("--visibility", action="store_true", default=None,
                    help="the free / unknown visibility raster as input, and the fusion decoder's visibility evidence")  # fmt: skip
     g.add_argument(
         "--augment", action="store_true", default=None, help="scene-consistent augmentation in stage 1"
     )
     g.add_argument("--encoder-lr-mult", type=float, nargs=2, metavar=("STAGE1", "STAGE2"), default=None,
-                   help="the input encoder's learning-rate share per stage (train --encoder-lr-mult; None: 0.5 0.1)")  # fmt: skip
-    g.add_argument("--stage1-epochs", type=float, default=None, help="None: 8 (1 with --quick)")
-    g.add_argument("--stage2-epochs", type=float, default=None, help="None: 3 (0.5 with --quick)")
+                   help="the input encoder's learning-rate share per stage (train --encoder-lr-mult; large 1.0 0.1, small 0.5 0.1)")  # fmt: skip
+    g.add_argument("--stage1-epochs", type=float, default=None, help="large 3, small 8, quick 1")
+    g.add_argument("--stage2-epochs", type=float, default=None, help="large 0.5, small 3, quick 0.5")
     p.add_argument("--hidden-score", choices=HIDDEN_SCORES, default=None,
                    help="predict --hidden-score of the rows with the observability head (a decode rule: "
                         "committed checkpoints still fit)")  # fmt: skip
@@ -346,9 +361,15 @@ def _run_demo(args: argparse.Namespace) -> None:
 
     from .demo import DemoConfig, DemoError, demo
 
-    if args.quick and args.preset != "default":
-        raise DemoError("demo: --quick and --preset large are two configurations; give one")
-    cfg = DemoConfig.quick() if args.quick else DemoConfig.large() if args.preset == "large" else DemoConfig()
+    if args.quick and args.preset is not None:
+        raise DemoError(f"demo: --quick and --preset {args.preset} are two configurations; give one")
+    cfg = (
+        DemoConfig.quick()
+        if args.quick
+        else DemoConfig.large()
+        if args.preset in (None, "large")
+        else DemoConfig()
+    )
     if args.ablations is not None:
         cfg = replace(cfg, ablations=tuple(a for a in args.ablations.split(",") if a))
     given = {"scenes": args.scenes, "stage1_epochs": args.stage1_epochs, "stage2_epochs": args.stage2_epochs,

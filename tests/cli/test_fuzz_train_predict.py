@@ -163,3 +163,24 @@ def test_class_balance_sets_the_loss_weights_from_the_training_split(
     model, _ = load_model(work / "model.pt")
     assert model.cfg.loss.class_weights == want
     assert model.cfg.loss.plan_cls_loss == "ce"  # the preset's other loss settings stay
+
+
+@pytest.mark.parametrize(("rank", "printed"), [(None, True), ("0", True), ("1", False)])
+def test_class_weights_are_printed_once_under_torchrun(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture, rank: str | None, printed: bool
+) -> None:
+    import argparse
+
+    import beyondsight.train.class_balance as class_balance
+    from beyondsight.cli import _with_class_balance
+    from beyondsight.core.classes import DETECTION_NAMES
+
+    monkeypatch.setattr(class_balance, "split_class_counts", lambda *a: dict.fromkeys(DETECTION_NAMES, 3))
+    if rank is None:
+        monkeypatch.delenv("RANK", raising=False)
+    else:
+        monkeypatch.setenv("RANK", rank)
+    args = argparse.Namespace(dataroot="d", version="v", split="train", class_balance=0.5)
+    out = _with_class_balance({}, args)
+    assert out["loss"]["class_weights"] == [1.0] * len(DETECTION_NAMES)  # every rank gets the weights
+    assert ("class weights:" in capsys.readouterr().out) is printed
