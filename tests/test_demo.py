@@ -284,6 +284,12 @@ def test_data_of_another_configuration_is_refused(tmp_path: Path) -> None:
     check_data_key(data, DemoConfig())
     with pytest.raises(DemoError, match=r"scenes = 40 \(asked: 160\).*another --work-dir"):
         check_data_key(data, DemoConfig(scenes=160))
+    # `make demo` (the large preset) in a work dir of the small demo, the default before: says so
+    (data / "demo_data.json").write_text(json.dumps(DemoConfig().data_key()))
+    with pytest.raises(
+        DemoError, match=r"scenes = 40 \(asked: 160\).*\(the data of `--preset small`\); use another"
+    ):
+        check_data_key(data, DemoConfig.large())
     with pytest.raises(DemoError, match=r"sweeps = False \(asked: True\)"):
         check_data_key(data, DemoConfig(lidar_sweeps=5))
     (data / "demo_data.json").write_text(json.dumps(DemoConfig(traffic="nuscenes").data_key()))
