@@ -363,13 +363,8 @@ def _run_demo(args: argparse.Namespace) -> None:
 
     if args.quick and args.preset is not None:
         raise DemoError(f"demo: --quick and --preset {args.preset} are two configurations; give one")
-    cfg = (
-        DemoConfig.quick()
-        if args.quick
-        else DemoConfig.large()
-        if args.preset in (None, "large")
-        else DemoConfig()
-    )
+    presets = {"large": DemoConfig.large, "small": DemoConfig}
+    cfg = DemoConfig.quick() if args.quick else presets[args.preset or DEMO_PRESETS[0]]()
     if args.ablations is not None:
         cfg = replace(cfg, ablations=tuple(a for a in args.ablations.split(",") if a))
     given = {"scenes": args.scenes, "stage1_epochs": args.stage1_epochs, "stage2_epochs": args.stage2_epochs,

@@ -325,8 +325,10 @@ def check_data_key(data: Path, cfg: DemoConfig) -> None:
                        "sweeps": (data / "sweeps").is_dir()}  # fmt: skip
     diff = [f"{k} = {have.get(k)} (asked: {v})" for k, v in want.items() if have.get(k) != v]
     if diff:
-        made_by = next((f" (the data of `--preset {n}`)" for n, c in (("small", DemoConfig()), ("large", DemoConfig.large()))
-                        if c.data_key() == have), "")  # fmt: skip
+        presets = {"small": DemoConfig(), "large": DemoConfig.large()}
+        made_by = next(
+            (f" (the data of `--preset {n}`)" for n, c in presets.items() if c.data_key() == have), ""
+        )
         raise DemoError(
             f"{data}: simulated with {', '.join(diff)}{made_by}; use another --work-dir for this configuration"
         )
