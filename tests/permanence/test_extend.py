@@ -306,6 +306,15 @@ def test_prior_is_trained_once_and_reused(tmp_path: Path) -> None:
     )
     cache = tmp_path / ".beyondsight" / "forecast-prior-v1.0-hand.npz"
     assert cache.exists()
+    # the same tokens with other positions (a root simulated again by other code) retrain it
+    table = tmp_path / "v1.0-hand" / "sample_annotation.json"
+    anns = json.loads(table.read_text())
+    for a in anns:
+        a["translation"][1] += 0.5
+    table.write_text(json.dumps(anns))
+    logs.clear()
+    extend(tmp_path, "v1.0-hand", workers=1, log=logs.append)
+    assert next(m for m in logs if m.startswith("forecasting prior")).startswith("forecasting prior: trained")
     # a truncated cache (a crash while copying, a full disk) is retrained, not a traceback
     cache.write_bytes(cache.read_bytes()[:100])
     logs.clear()
@@ -321,3 +330,42 @@ def test_a_missing_map_expansion_is_warned_about_and_recorded(tmp_path: Path, si
     assert json.loads((out / "stats.json").read_text())["maps_missing"] == ["x"]
     # the simulator writes its own map json beside each raster: nothing is missing
     assert json.loads((sim_root / "v1.0-sim-permanence" / "stats.json").read_text())["maps_missing"] == []
+
+
+def test_the_prior_cache_is_keyed_by_the_training_data_not_only_its_tokens(
+    sim_root: Path, tmp_path: Path
+) -> None:
+    """A re-simulated root keeps the simulator's deterministic tokens, and a map can change under
+    the same tables: either must retrain the prior, not reuse a prior fitted on other data."""
+    import copy
+    import shutil
+    from dataclasses import replace
+
+    from beyondsight.nuscenes.reader import load_nuscenes, load_splits, load_tracks
+    from beyondsight.permanence.prior_training import training_data_digest
+    from beyondsight.permanence.scenes import scene_works
+
+    nusc = load_nuscenes(sim_root, "v1.0-sim")
+    works = scene_works(nusc, load_tracks(nusc), sim_root)
+    train = set(load_splits(sim_root, "v1.0-sim")["train"])
+    other = next(w for w in works if w.name not in train)
+    base = training_data_digest(works, train)
+    assert training_data_digest(works, train) == base  # stable
+    assert training_data_digest(copy.deepcopy(works), train) == base
+    # a training track moved by 1 cm, its tokens unchanged
+    moved = copy.deepcopy(works)
+    w = next(w for w in moved if w.name in train and w.tracks)
+    w.tracks[0].translation[:, 0] += 0.01
+    assert training_data_digest(moved, train) != base
+    # a scene outside the training split changes nothing
+    moved = copy.deepcopy(works)
+    next(w for w in moved if w.name == other.name).tracks[0].translation[:, 0] += 1.0
+    assert training_data_digest(moved, train) == base
+    # the same tables with one map file edited
+    spec = next(w.map_spec for w in works if w.name in train and w.map_spec is not None)
+    shutil.copytree(sim_root / "maps", tmp_path / "maps")
+    remapped = [replace(w, map_spec=(str(tmp_path), *w.map_spec[1:])) if w.map_spec else w for w in works]
+    assert training_data_digest(remapped, train) == base  # the same bytes elsewhere: the same key
+    sim_map = (tmp_path / spec[1]["filename"]).with_suffix(".json")
+    sim_map.write_text(sim_map.read_text() + " ")
+    assert training_data_digest(remapped, train) != base

@@ -3,6 +3,7 @@ beside the data root, and the check that it beats constant velocity where it is 
 
 from __future__ import annotations
 
+import hashlib
 import zipfile
 from pathlib import Path
 
@@ -11,6 +12,7 @@ import numpy as np
 from ..core.classes import TOLERANCE_GROUP
 from . import forecast as F
 from .gaps import backward_states
+from .map_context import map_file
 from .scenes import SceneWork, scene_map_context
 
 
@@ -77,7 +79,7 @@ def prior_for(
     dataroot: Path, version: str, works: list[SceneWork], train: set[str]
 ) -> tuple[F.ForecastPrior, str]:
     tokens = sorted(t for w in works if w.name in train for tr in w.tracks for t in tr.annotation_tokens)
-    key = F.training_key(tokens)
+    key = F.training_key([*tokens, training_data_digest(works, train)])
     path = dataroot / ".beyondsight" / f"forecast-prior-{version}.npz"
     if path.exists():
         try:
@@ -90,3 +92,31 @@ def prior_for(
     prior.meta["key"] = key
     prior.save(path)
     return prior, f"trained on {len(train)} scenes, saved {path}"
+
+
+def training_data_digest(works: list[SceneWork], train: set[str]) -> str:
+    """A digest of everything the prior is fitted from: each training track's class, times, poses
+    and point counts, and the bytes of every map file those scenes use. Tokens alone are not enough:
+    the simulator's tokens are deterministic, so a data root simulated again by other code keeps
+    them, and a map file can change under the same tables."""
+    h = hashlib.blake2b(digest_size=20)
+    maps = set()
+    for w in sorted((w for w in works if w.name in train), key=lambda w: w.name):
+        if w.map_spec is not None:
+            root, rec, location = w.map_spec
+            maps.add(map_file(root, rec, location)[1])
+        for tr in w.tracks:
+            h.update(f"{w.name}\0{tr.instance_token}\0{tr.detection_name}\0".encode())
+            for a in (
+                tr.timestamps,
+                tr.keyframe_index,
+                tr.translation,
+                tr.yaw,
+                tr.num_lidar_pts,
+                tr.num_radar_pts,
+            ):
+                h.update(np.ascontiguousarray(a).tobytes())
+    for path in sorted(maps):
+        h.update(f"{path.name}\0".encode())
+        h.update(hashlib.blake2b(path.read_bytes()).digest() if path.is_file() else b"no file")
+    return h.hexdigest()
