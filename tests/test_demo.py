@@ -398,6 +398,10 @@ def test_demo_command_line_preset(monkeypatch: pytest.MonkeyPatch, capsys: pytes
     main(["demo", "--work-dir", "w", "--preset", "large", "--hidden-score", "as-trained", "--ablations", ""])
     assert (seen["cfg"].hidden_score, seen["cfg"].ablations) == ("as-trained", ())
     assert seen["cfg"].scenes == 160 and seen["cfg"].checkpoint_set == "large"
+    from beyondsight.cli import DEMO_PRESETS
+    from beyondsight.demo import PRESETS
+
+    assert set(DEMO_PRESETS) == set(PRESETS)  # the parser's choices are the presets there are
     main(["demo", "--work-dir", "w"])
     assert seen["cfg"] == DemoConfig.large()  # no flag given: the large preset, untouched (`make demo`)
     main(["demo", "--work-dir", "w", "--preset", "small"])

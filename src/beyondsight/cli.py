@@ -12,7 +12,8 @@ from .core.errors import BeyondSightError
 from .eval_cli import add_eval_commands
 from .sim_cli import TRAFFIC_CHOICES, add_simulate_command
 
-#: `demo --preset`: the first is the default (what `make demo` runs)
+#: `demo --preset` (`demo.PRESETS`, named here so that the parser does not import it): the first is
+#: the default, what `make demo` runs
 DEMO_PRESETS = ("large", "small")
 
 
@@ -359,12 +360,11 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
 def _run_demo(args: argparse.Namespace) -> None:
     from dataclasses import replace
 
-    from .demo import DemoConfig, DemoError, demo
+    from .demo import PRESETS, DemoConfig, DemoError, demo
 
     if args.quick and args.preset is not None:
         raise DemoError(f"demo: --quick and --preset {args.preset} are two configurations; give one")
-    presets = {"large": DemoConfig.large, "small": DemoConfig}
-    cfg = DemoConfig.quick() if args.quick else presets[args.preset or DEMO_PRESETS[0]]()
+    cfg = DemoConfig.quick() if args.quick else PRESETS[args.preset or DEMO_PRESETS[0]]()
     if args.ablations is not None:
         cfg = replace(cfg, ablations=tuple(a for a in args.ablations.split(",") if a))
     given = {"scenes": args.scenes, "stage1_epochs": args.stage1_epochs, "stage2_epochs": args.stage2_epochs,

@@ -311,6 +311,10 @@ def decode_label(rule: dict) -> str:
 DATA_KEY_FILE = "demo_data.json"
 
 
+#: `demo --preset NAME` (`cli.DEMO_PRESETS` names them; the first is `make demo`'s default)
+PRESETS = {"large": DemoConfig.large, "small": DemoConfig}
+
+
 def check_data_key(data: Path, cfg: DemoConfig) -> None:
     """Refuse a work dir whose data another configuration simulated (another scene count, class
     mix, ...): its models and scores would silently be of other data. A data root from before the
@@ -325,9 +329,8 @@ def check_data_key(data: Path, cfg: DemoConfig) -> None:
                        "sweeps": (data / "sweeps").is_dir()}  # fmt: skip
     diff = [f"{k} = {have.get(k)} (asked: {v})" for k, v in want.items() if have.get(k) != v]
     if diff:
-        presets = {"small": DemoConfig(), "large": DemoConfig.large()}
         made_by = next(
-            (f" (the data of `--preset {n}`)" for n, c in presets.items() if c.data_key() == have), ""
+            (f" (the data of `--preset {n}`)" for n, c in PRESETS.items() if c().data_key() == have), ""
         )
         raise DemoError(
             f"{data}: simulated with {', '.join(diff)}{made_by}; use another --work-dir for this configuration"

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.classes import TOLERANCE_GROUP
+from ..nuscenes.validated import file_digest
 from . import forecast as F
 from .gaps import backward_states
 from .map_context import map_file
@@ -78,8 +79,7 @@ def train_prior(works: list[SceneWork], train_scenes: set[str]) -> F.ForecastPri
 def prior_for(
     dataroot: Path, version: str, works: list[SceneWork], train: set[str]
 ) -> tuple[F.ForecastPrior, str]:
-    tokens = sorted(t for w in works if w.name in train for tr in w.tracks for t in tr.annotation_tokens)
-    key = F.training_key([*tokens, training_data_digest(works, train)])
+    key = F.training_key([training_data_digest(works, train)])
     path = dataroot / ".beyondsight" / f"forecast-prior-{version}.npz"
     if path.exists():
         try:
@@ -95,10 +95,10 @@ def prior_for(
 
 
 def training_data_digest(works: list[SceneWork], train: set[str]) -> str:
-    """A digest of everything the prior is fitted from: each training track's class, times, poses
-    and point counts, and the bytes of every map file those scenes use. Tokens alone are not enough:
-    the simulator's tokens are deterministic, so a data root simulated again by other code keeps
-    them, and a map file can change under the same tables."""
+    """A digest of everything the prior is fitted from: each training track's annotation tokens,
+    class, times, poses and point counts, and the bytes of every map file those scenes use. Tokens
+    alone are not enough: the simulator's tokens are deterministic, so a data root simulated again
+    by other code keeps them, and a map file can change under the same tables."""
     h = hashlib.blake2b(digest_size=20)
     maps = set()
     for w in sorted((w for w in works if w.name in train), key=lambda w: w.name):
@@ -106,7 +106,7 @@ def training_data_digest(works: list[SceneWork], train: set[str]) -> str:
             root, rec, location = w.map_spec
             maps.add(map_file(root, rec, location)[1])
         for tr in w.tracks:
-            h.update(f"{w.name}\0{tr.instance_token}\0{tr.detection_name}\0".encode())
+            h.update("\0".join([w.name, str(tr.detection_name), *tr.annotation_tokens, ""]).encode())
             for a in (
                 tr.timestamps,
                 tr.keyframe_index,
@@ -118,5 +118,5 @@ def training_data_digest(works: list[SceneWork], train: set[str]) -> str:
                 h.update(np.ascontiguousarray(a).tobytes())
     for path in sorted(maps):
         h.update(f"{path.name}\0".encode())
-        h.update(hashlib.blake2b(path.read_bytes()).digest() if path.is_file() else b"no file")
+        h.update(file_digest(path.read_bytes()).encode() if path.is_file() else b"no file")
     return h.hexdigest()
