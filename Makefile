@@ -20,7 +20,7 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
-# the large preset (160 scenes, 38-56 min on 2 cores from the committed rows under checkpoints/large/)
+# the large preset (160 scenes, 36-56 min on 2 cores from the committed rows under checkpoints/large/)
 demo: $(STAMP)
 	$(BIN)/beyondsight demo --work-dir $(WORK)
 

@@ -348,6 +348,13 @@ def test_large_preset_has_its_own_checkpoints_and_trains_what_it_checks(tmp_path
     tc = large.train_config("beyondsight")
     assert (tc.stage1_epochs, tc.stage2_epochs, tc.augment) == (3.0, 0.5, True)
     assert (tc.backbone_mult_stage1, tc.backbone_mult_stage2) == (1.0, 0.1)
+    # decode rules, not training settings: SparseDrive's 300 boxes, a box per (query, class) pair
+    assert large.decode_of("baseline") == {
+        "hidden_score": "as-trained",
+        "per_class_decode": True,
+        "num_decode": 300,
+    }
+    assert large.decode_of("beyondsight")["hidden_score"] == "class"
     assert tc.model_overrides["loss"] == DEMO_OVERRIDES["loss"] | {"uncarried_hidden": "ignore"}
     assert tc.model_overrides["bev"] == {"lidar_sweeps": 5, "sweep_features": True, "visibility": True,
                                          "subcell": True}  # fmt: skip

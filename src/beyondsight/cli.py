@@ -312,7 +312,7 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--quick", action="store_true", help="a tiny configuration (minutes; trains its own rows)")
     p.add_argument("--preset", choices=DEMO_PRESETS, default=None,
                    help="large (the default): 160 scenes of the nuScenes-like mix with sweeps, visibility and "
-                        "augmentation, 38-56 min on 2 cores (demo.DemoConfig.large, rows under checkpoints/large/); "
+                        "augmentation, 36-56 min on 2 cores (demo.DemoConfig.large, rows under checkpoints/large/); "
                         "small: 40 scenes of the town's own mix, one sweep, about 10 min (demo.DemoConfig(), "
                         "rows under checkpoints/)")  # fmt: skip
     p.add_argument(

@@ -231,13 +231,14 @@ class DemoConfig:
         """160 scenes of the nuScenes-like class mix with 5 sweeps, the visibility raster and
         augmentation, on the settings that measured best on that data (docs/experiments.md,
         2026-12-18 and 2026-12-19): the encoder's full learning rate in stage 1, hidden targets no
-        slot carried left out of the loss, boxes called hidden scored by class confidence alone; and
-        plans as offsets from the odometry's constant-velocity plan (2026-12-23)."""
+        slot carried left out of the loss, boxes called hidden scored by class confidence alone; plans
+        as offsets from the odometry's constant-velocity plan (2026-12-23); and SparseDrive's 300
+        boxes per sample, a box per (query, class) pair (2026-12-24: +0.013-0.017 mAP a row)."""
         overrides = DEMO_OVERRIDES | {"bev": {"subcell": True}, "plan_from_odometry": True,
                                       "loss": DEMO_OVERRIDES["loss"] | {"uncarried_hidden": "ignore"}}  # fmt: skip
         return cls(scenes=160, stage1_epochs=3.0, stage2_epochs=0.5, model_overrides=overrides, parallel=2,
                    traffic="nuscenes", lidar_sweeps=5, visibility=True, augment=True, encoder_lr_mult=(1.0, 0.1),
-                   hidden_score="class", checkpoint_set="large")  # fmt: skip
+                   hidden_score="class", per_class_decode=True, num_decode=300, checkpoint_set="large")  # fmt: skip
 
     def checkpoint_dir(self, name: str) -> Path:
         """Where the committed checkpoint of row ``name`` of this configuration lies."""
