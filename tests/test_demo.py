@@ -418,3 +418,30 @@ def test_demo_command_line_preset(monkeypatch: pytest.MonkeyPatch, capsys: pytes
     for preset in ("large", "small"):
         assert main(["demo", "--work-dir", "w", "--quick", "--preset", preset]) == 2
         assert f"--quick and --preset {preset}" in capsys.readouterr().err
+
+
+def test_demo_refuses_a_disk_too_small_before_it_writes(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import shutil
+
+    from beyondsight.demo import DemoError, check_disk, disk_estimate
+
+    data, results = disk_estimate(DemoConfig.large())
+    # against what the large demo wrote on 2026-12-24: 17 GB of data, 3.5 GB of results files
+    assert 17e9 <= data <= 20e9 and 3.2e9 <= results <= 4.2e9
+    assert disk_estimate(DemoConfig.large(), simulated=True) == (0, results)
+    assert sum(disk_estimate(DemoConfig.quick())) < 0.5e9
+    usage = shutil.disk_usage(tmp_path)
+    monkeypatch.setattr(shutil, "disk_usage", lambda path: usage._replace(free=10**9))
+    with pytest.raises(DemoError, match=r"w has 1\.0 GB free, the demo writes about 21\.9 GB there"):
+        demo(tmp_path / "w", DemoConfig.large())
+    assert not (tmp_path / "w").exists()  # refused before anything is written
+    work = tmp_path / "rerun"
+    work.mkdir()
+    with pytest.raises(DemoError, match=r"\(3\.7 GB of results files\)"):
+        check_disk(work, DemoConfig.large(), simulated=True)
+    (work / "beyondsight").mkdir()
+    with open(work / "beyondsight" / "results.json", "wb") as f:  # a sparse file: size, no blocks
+        f.truncate(3 * 10**9)
+    check_disk(work, DemoConfig.large(), simulated=True)  # a rerun replaces the results already there

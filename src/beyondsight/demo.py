@@ -364,6 +364,46 @@ def training_estimate(data: Path, version: str, cfg: DemoConfig, n_jobs: int) ->
     return steps, steps * per_step * -(-n_jobs // side)
 
 
+#: what the demo writes, measured on the large preset's data (2026-12-24, 160 scenes, 5 sweeps): a
+#: 32-beam LiDAR cast as ``.pcd.bin`` 530-560 KB (17 GB for 31,360 casts), both versions' tables
+#: 4 MB a scene (637 MB), and a results file 1.3 KB a box with its six forecast modes (538-617 MB for
+#: 1,600 samples of 300 boxes)
+LIDAR_CAST_BYTES = 560_000
+TABLE_BYTES_PER_SCENE = 4_000_000
+RESULT_BYTES_PER_BOX = 1_300
+
+
+def disk_estimate(cfg: DemoConfig, simulated: bool = False) -> tuple[int, int]:
+    """(bytes of simulated data, bytes of results files) the demo writes under its work dir; no
+    data bytes where ``simulated`` (the data is there already)."""
+    from .core.constants import KEYFRAME_INTERVAL_S
+    from .sim.scene import SimConfig
+    from .sim.simulate import TRAIN_SHARE
+
+    per_keyframe = round(KEYFRAME_INTERVAL_S / SimConfig().dt) if cfg.lidar_sweeps > 1 else 1
+    casts = cfg.scenes * ((cfg.n_keyframes - 1) * per_keyframe + 1)
+    data = 0 if simulated else casts * LIDAR_CAST_BYTES + cfg.scenes * TABLE_BYTES_PER_SCENE
+    val_samples = (cfg.scenes - max(1, round(cfg.scenes * TRAIN_SHARE))) * cfg.n_keyframes
+    boxes = cfg.num_decode if cfg.num_decode is not None else 100  # sim-small's own num_decode
+    rows = len(MODELS) + len(cfg.ablations)
+    return data, rows * val_samples * boxes * RESULT_BYTES_PER_BOX
+
+
+def check_disk(work: Path, cfg: DemoConfig, simulated: bool) -> None:
+    """Refuse to start on a disk that cannot hold what the demo writes, rather than fail minutes in.
+    Results files already in ``work`` count as free: a rerun replaces them."""
+    data, results = disk_estimate(cfg, simulated)
+    on = next(p for p in (work, *work.parents) if p.exists())  # the work dir may not exist yet
+    free = shutil.disk_usage(on).free + sum(p.stat().st_size for p in work.glob("*/results.json"))
+    if free < data + results:
+        parts = ([f"{data / 1e9:.1f} GB of simulated LiDAR and tables"] if data else []) + [
+            f"{results / 1e9:.1f} GB of results files"
+        ]
+        raise DemoError(f"demo: {work} has {free / 1e9:.1f} GB free, the demo writes about "
+                        f"{(data + results) / 1e9:.1f} GB there ({' and '.join(parts)}); free some space "
+                        f"or use another --work-dir")  # fmt: skip
+
+
 def demo(
     work_dir: str | os.PathLike[str],
     cfg: DemoConfig | None = None,
@@ -399,8 +439,9 @@ def demo(
                         f"hidden_score {cfg.hidden_score!r} (one of {', '.join(HIDDEN_SCORES)}), num_decode "
                         f"{cfg.num_decode} (None or 1-{MAX_BOXES_PER_SAMPLE})")  # fmt: skip
     work = Path(work_dir)
-    work.mkdir(parents=True, exist_ok=True)
     data = work / "data"
+    check_disk(work, cfg, simulated=(data / SIM_VERSION / "sim_stats.json").exists())
+    work.mkdir(parents=True, exist_ok=True)
     timings: dict[str, float] = {}
     t_all = time.perf_counter()
 
