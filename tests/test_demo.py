@@ -299,6 +299,8 @@ def test_data_of_another_configuration_is_refused(tmp_path: Path) -> None:
 
 
 def test_demo_command_line_sets_the_configuration(monkeypatch: pytest.MonkeyPatch) -> None:
+    from dataclasses import replace
+
     import beyondsight.demo as demo_module
     from beyondsight.cli import main
 
@@ -320,6 +322,12 @@ def test_demo_command_line_sets_the_configuration(monkeypatch: pytest.MonkeyPatc
     assert cfg.model_overrides == DemoConfig().model_overrides | {"bev": {"subcell": True}}
     main(["demo", "--work-dir", "w", "--quick"])
     assert seen["cfg"] == DemoConfig.quick()
+    main(["demo", "--work-dir", "w", "--preset", "small", "--per-class-decode", "--num-decode", "300"])
+    assert (seen["cfg"].per_class_decode, seen["cfg"].num_decode) == (True, 300)
+    main(
+        ["demo", "--work-dir", "w", "--no-per-class-decode", "--num-decode", "100"]
+    )  # the large preset's, undone
+    assert seen["cfg"] == replace(DemoConfig.large(), per_class_decode=False, num_decode=100)
 
 
 def test_demo_refuses_a_bad_configuration_in_one_line(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:

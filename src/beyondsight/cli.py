@@ -352,6 +352,11 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--hidden-score", choices=HIDDEN_SCORES, default=None,
                    help="predict --hidden-score of the rows with the observability head (a decode rule: "
                         "committed checkpoints still fit)")  # fmt: skip
+    p.add_argument("--per-class-decode", action=argparse.BooleanOptionalAction, default=None,
+                   help="predict --per-class-decode for every row, a box per (query, class) pair (a decode rule; "
+                        "large: on, small: off)")  # fmt: skip
+    p.add_argument("--num-decode", type=int, default=None, metavar="N",
+                   help="predict --num-decode for every row, boxes per sample (large 300; small: the model's 100)")  # fmt: skip
     g.add_argument("--model-override", action="append", default=[], metavar="KEY=JSON",
                    help="a further ModelConfig override for every row, e.g. 'bev={\"subcell\":true}' (repeatable)")  # fmt: skip
     p.set_defaults(func=_run_demo)
@@ -370,7 +375,8 @@ def _run_demo(args: argparse.Namespace) -> None:
     given = {"scenes": args.scenes, "stage1_epochs": args.stage1_epochs, "stage2_epochs": args.stage2_epochs,
              "encoder_lr_mult": None if args.encoder_lr_mult is None else tuple(args.encoder_lr_mult),
              "traffic": args.traffic, "lidar_sweeps": args.lidar_sweeps, "visibility": args.visibility,
-             "augment": args.augment, "hidden_score": args.hidden_score}  # fmt: skip
+             "augment": args.augment, "hidden_score": args.hidden_score,
+             "per_class_decode": args.per_class_decode, "num_decode": args.num_decode}  # fmt: skip
     cfg = replace(
         cfg,
         **{k: v for k, v in given.items() if v is not None},
