@@ -453,3 +453,20 @@ def test_demo_refuses_a_disk_too_small_before_it_writes(
     with open(work / "beyondsight" / "results.json", "wb") as f:  # a sparse file: size, no blocks
         f.truncate(3 * 10**9)
     check_disk(work, DemoConfig.large(), simulated=True)  # a rerun replaces the results already there
+
+
+def test_a_row_scored_with_other_decode_rules_is_predicted_again(tmp_path: Path) -> None:
+    from beyondsight.demo import HIDDEN_SCORE_FILE, decode_label, needs_predict
+
+    large = DemoConfig.large()
+    row = tmp_path / "beyondsight"
+    row.mkdir()
+    assert needs_predict(row, large.decode_of("beyondsight"))  # no results yet
+    (row / "results.json").write_text("{}")
+    assert needs_predict(row, large.decode_of("beyondsight"))  # no label: made as trained
+    # a work dir of the release before the large preset's 300 boxes, a box per (query, class) pair
+    (row / HIDDEN_SCORE_FILE).write_text("class\n")
+    assert needs_predict(row, large.decode_of("beyondsight"))
+    (row / HIDDEN_SCORE_FILE).write_text(decode_label(large.decode_of("beyondsight")) + "\n")
+    assert not needs_predict(row, large.decode_of("beyondsight"))
+    assert needs_predict(row, DemoConfig.large().decode_of("baseline"))  # as-trained, the same file

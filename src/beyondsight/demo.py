@@ -83,8 +83,7 @@ def _score_job(args: tuple) -> tuple[dict, dict, dict[str, float]]:
     out_dir = Path(out_dir)
     timings: dict[str, float] = {}
     res_path, rule_path = out_dir / "results.json", out_dir / HIDDEN_SCORE_FILE
-    made_with = rule_path.read_text().strip() if rule_path.exists() else "as-trained"
-    if not res_path.exists() or made_with != decode_label(rule):
+    if needs_predict(out_dir, rule):
         res = _timed(
             timings,
             f"predict {name}",
@@ -118,6 +117,14 @@ def _score_job(args: tuple) -> tuple[dict, dict, dict[str, float]]:
     write_text_atomic(out_dir / "metrics.json", json.dumps(metrics, indent=1))
     write_text_atomic(out_dir / "score_key.txt", key + "\n")
     return metrics, bounds, timings
+
+
+def needs_predict(out_dir: Path, rule: dict) -> bool:
+    """Whether a row's results file is missing or was made with other decode rules than ``rule``
+    (`DemoConfig.decode_of`): a work dir of an earlier release is then scored again, not reused."""
+    rule_path = out_dir / HIDDEN_SCORE_FILE
+    made_with = rule_path.read_text().strip() if rule_path.exists() else "as-trained"
+    return not (out_dir / "results.json").exists() or made_with != decode_label(rule)
 
 
 def _scoring_inputs_key(gt: dict, tol: dict) -> str:
