@@ -383,15 +383,14 @@ RESULT_BYTES_PER_BOX = 1_300
 def disk_estimate(cfg: DemoConfig, simulated: bool = False) -> tuple[int, int]:
     """(bytes of simulated data, bytes of results files) the demo writes under its work dir; no
     data bytes where ``simulated`` (the data is there already)."""
-    from .core.constants import KEYFRAME_INTERVAL_S
     from .model.config import preset
     from .sim.scene import SimConfig
-    from .sim.simulate import TRAIN_SHARE
+    from .sim.simulate import train_scene_count
 
-    per_keyframe = round(KEYFRAME_INTERVAL_S / SimConfig().dt) if cfg.lidar_sweeps > 1 else 1
+    per_keyframe = SimConfig().steps_per_keyframe if cfg.lidar_sweeps > 1 else 1
     casts = cfg.scenes * ((cfg.n_keyframes - 1) * per_keyframe + 1)
     data = 0 if simulated else casts * LIDAR_CAST_BYTES + cfg.scenes * TABLE_BYTES_PER_SCENE
-    val_samples = (cfg.scenes - max(1, round(cfg.scenes * TRAIN_SHARE))) * cfg.n_keyframes
+    val_samples = (cfg.scenes - train_scene_count(cfg.scenes)) * cfg.n_keyframes
     boxes = cfg.num_decode if cfg.num_decode is not None else preset("sim-small").num_decode  # the rows' own
     rows = len(MODELS) + len(cfg.ablations)
     return data, rows * val_samples * boxes * RESULT_BYTES_PER_BOX

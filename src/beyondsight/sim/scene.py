@@ -66,6 +66,11 @@ class SimConfig:
         )
     )
 
+    @property
+    def steps_per_keyframe(self) -> int:
+        """Simulation steps (and, with ``lidar_sweeps``, LiDAR casts) from one keyframe to the next."""
+        return round(KEYFRAME_INTERVAL_S / self.dt)
+
 
 def _cast_lidar_now(
     actors: Actors, in_scene: np.ndarray, static: np.ndarray, rng: np.random.Generator, cfg: SimConfig,
@@ -99,7 +104,7 @@ def simulate_scene(scene_idx: int, seed: int, root: str, cfg: SimConfig) -> Scen
     town = make_town(rng, name=f"sim-town-{seed}-{scene_idx:04d}")
     actors, paths = populate(town, rng, cfg.traffic)
     n_warm = round(cfg.warmup_s / cfg.dt)
-    per_kf = round(KEYFRAME_INTERVAL_S / cfg.dt)
+    per_kf = cfg.steps_per_keyframe
     t = 0.0
     for _ in range(n_warm):
         step(actors, town, paths, t, cfg.dt)

@@ -42,10 +42,16 @@ __all__ = [
     "sensor_tables",
     "simulate",
     "simulate_scene",
+    "train_scene_count",
 ]
 
 #: share of the scenes in the train split (the first ones); the rest is val.
 TRAIN_SHARE: Final[float] = 0.75
+
+
+def train_scene_count(scenes: int) -> int:
+    """How many of ``scenes`` simulated scenes (the first ones) form the train split."""
+    return max(1, round(scenes * TRAIN_SHARE)) if scenes > 1 else 1
 
 
 class SimulationError(BeyondSightError):
@@ -136,7 +142,7 @@ def simulate(
         tables, truth, counters = merge_results(results)
         for mf in tables.pop("_map_files"):
             _write_map(tmp / "maps", mf)
-        n_train = max(1, round(scenes * TRAIN_SHARE)) if scenes > 1 else 1
+        n_train = train_scene_count(scenes)
         names = [s["name"] for s in tables["scene"]]
         splits = {"train": names[:n_train], "val": names[n_train:]}
         write_version(tmp, version, tables, extra={"splits.json": splits, "sim_truth.json": truth})
